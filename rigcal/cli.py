@@ -1,0 +1,280 @@
+"""The ``rigcal`` command line: a thin layer over the library.
+
+Bad input is one line on stderr naming the file, camera and field, exit
+status 2; "no calibration possible" is exit status 3; never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from . import __version__
+from .errors import CalibrationError, InputError
+
+app = typer.Typer(
+    name="rigcal",
+    help=(
+        "Refine the extrinsic calibration of a rig of depth cameras.\n\n"
+        "Start from an ArUco-level calibration (1-3 cm, 0.5-1.5 deg) stored in an HDF5 depth file; "
+        "rigcal levels every camera on the floor (stage 'ground'), aligns the overlapping near-floor "
+        "geometry with ICP and solves one pose graph (stage 'icp'), and writes calibration.json, "
+        "COLMAP's rig_config.json and report.html.\n\n"
+        "Try it: rigcal demo"
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+out = Console()
+
+
+class IcpMethod(str, Enum):
+    point_to_plane = "point_to_plane"
+    gicp = "gicp"
+
+
+class Noise(str, Enum):
+    none = "none"
+    realistic = "realistic"
+    strong = "strong"
+
+
+# CLI flags that set one field of one stage's config (stage, dotted field path).
+STAGE_FLAGS = {
+    "icp_method": ("icp", "method"),
+    "icp_voxel_size": ("icp", "voxel_size"),
+    "band_height": ("icp", "band_height"),
+}
+
+
+def _set(config: dict, stage: str, dotted: str, value) -> None:
+    node = config.setdefault(stage, {})
+    *parents, leaf = dotted.split(".")
+    for key in parents:
+        node = node.setdefault(key, {})
+    node[leaf] = value
+
+
+def _progress_printer(enabled: bool):
+    def show(message: str) -> None:
+        if enabled:
+            console.print(f"[dim]·[/dim] {message}")
+
+    return show
+
+
+def _print_errors(errors: dict, title: str) -> None:
+    table = Table(title=title)
+    for col in ("camera", "rotation (°)", "translation (mm)", "gravity (°)", "height (mm)"):
+        table.add_column(col, justify="right" if col != "camera" else "left")
+    for name, e in errors.items():
+        table.add_row(name, f"{e.rotation_deg:.4f}", f"{e.translation_mm:.2f}", f"{e.gravity_deg:.4f}", f"{e.height_mm:.2f}")
+    out.print(table)
+
+
+def _print_result(result, written: dict) -> None:
+    table = Table(title=f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}")
+    for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot (°)", "σ trans (mm)", "flags"):
+        table.add_column(col, justify="left" if col in ("camera", "flags") else "right")
+    import numpy as np
+
+    from . import poses
+
+    for name in result.rig.names:
+        before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
+        delta = poses.invert(before) @ after
+        unc = result.uncertainty.get(name) or {}
+        fmt = lambda v: "–" if v is None else "/".join(f"{x:.3g}" for x in v)  # noqa: E731
+        table.add_row(
+            name,
+            f"{poses.rotation_angle_deg(delta[:3, :3]):.3f}",
+            f"{1000 * np.linalg.norm(after[:3, 3] - before[:3, 3]):.1f}",
+            fmt(unc.get("rotation_deg")),
+            fmt(unc.get("translation_mm")),
+            ", ".join(result.flags.get(name, [])),
+        )
+    out.print(table)
+    for w in result.warnings:
+        out.print(f"[yellow]warning[/yellow] ({w.stage}): {w.message}")
+    for kind, path in written.items():
+        out.print(f"{kind:>12}: {path}")
+
+
+@app.command()
+def refine(
+    input: Annotated[Path, typer.Argument(help="HDF5 depth file (rigcal.depth v1)")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="directory for calibration.json, rig_config.json, report.html")] = Path("rigcal-out"),
+    stage: Annotated[str, typer.Option(help="run every stage up to and including this one (ground, icp)")] = "icp",
+    reference: Annotated[Optional[str], typer.Option(help="reference camera (held fixed); default: the first camera")] = None,
+    init: Annotated[Optional[Path], typer.Option(help="calibration.json with initial poses (overrides the file's)")] = None,
+    config: Annotated[Optional[Path], typer.Option(help="JSON file of stage parameters: {\"ground\": {...}, \"icp\": {...}}")] = None,
+    icp_method: Annotated[Optional[IcpMethod], typer.Option(help="fine registration: point-to-plane (default) or GICP")] = None,
+    icp_voxel_size: Annotated[Optional[float], typer.Option(help="finest ICP voxel size in metres")] = None,
+    band_height: Annotated[Optional[float], typer.Option(help="near-floor band height in metres (default 0.30)")] = None,
+    colmap_model: Annotated[Optional[Path], typer.Option(help="COLMAP sparse model whose rig sensor poses to update (backed up first)")] = None,
+    truth: Annotated[Optional[Path], typer.Option(help="calibration.json with true poses: print the errors against it")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
+) -> None:
+    """Refine a rig's extrinsics and write calibration.json, rig_config.json and report.html."""
+    from .io.calibration import read_calibration
+    from .pipeline import load_config, refine as run_refine, write_outputs
+
+    cfg = load_config(config)
+    for flag, value in {"icp_method": icp_method and icp_method.value, "icp_voxel_size": icp_voxel_size, "band_height": band_height}.items():
+        if value is not None:
+            _set(cfg, *STAGE_FLAGS[flag], value)
+    truth_cal = read_calibration(truth) if truth else None
+    result = run_refine(
+        input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config
+    )
+    written = write_outputs(result, output, colmap_model=colmap_model)
+    _print_result(result, written)
+    if truth_cal is not None:
+        _print_truth_errors(result, truth_cal)
+
+
+def _print_truth_errors(result, truth_cal) -> None:
+    from .evaluate import camera_errors
+    from .rig import Rig
+
+    truth_rig = Rig(result.rig.sensors, truth_cal.world_from_sensor, result.rig.reference)
+    _print_errors(camera_errors(result.initial_rig, truth_rig), "initial error against truth")
+    _print_errors(camera_errors(result.rig, truth_rig), "refined error against truth")
+
+
+@app.command()
+def inspect(input: Annotated[Path, typer.Argument(help="HDF5 depth file")]) -> None:
+    """List every camera: image size, valid pixels, depth range, frames, initial extrinsic."""
+    import numpy as np
+
+    from .io import read_dataset
+
+    dataset = read_dataset(input)
+    table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s)")
+    for col in ("camera", "size", "fx", "valid", "depth range (m)", "frames", "initial extrinsic"):
+        table.add_column(col, justify="left" if col == "camera" else "right")
+    for name, sensor in dataset.rig.sensors.items():
+        obs = dataset.observations[name]
+        valid = obs.valid
+        depth = obs.depth[valid]
+        lo, hi = (np.percentile(depth, [1, 99]) if depth.size else (float("nan"),) * 2)
+        table.add_row(
+            name,
+            f"{sensor.intrinsics.width}×{sensor.intrinsics.height}",
+            f"{sensor.intrinsics.fx:.1f}",
+            f"{100 * valid.mean():.1f} %",
+            f"{lo:.2f} – {hi:.2f}",
+            str(obs.frame_count),
+            "yes" if dataset.has_initial_pose.get(name) else "[red]no[/red]",
+        )
+    out.print(table)
+
+
+@app.command()
+def synth(
+    output: Annotated[Path, typer.Argument(help="directory for scene.h5 and truth.json")],
+    scene: Annotated[str, typer.Option(help="furnished, bare, corridor or noise-free")] = "furnished",
+    cameras: Annotated[Optional[int], typer.Option(help="number of cameras (default: the scene's)")] = None,
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    noise: Annotated[Noise, typer.Option(help="stereo noise level")] = Noise.realistic,
+    frames: Annotated[int, typer.Option(help="raw frames per camera")] = 10,
+    width: Annotated[int, typer.Option(help="image width (height keeps 16:9)")] = 1280,
+    height: Annotated[Optional[int], typer.Option(help="image height")] = None,
+    init_rotation: Annotated[float, typer.Option(help="initial rotation error per camera, degrees")] = 1.0,
+    init_translation: Annotated[float, typer.Option(help="initial translation error per camera, metres")] = 0.025,
+) -> None:
+    """Ray-cast a synthetic room with ZED-like cameras: an HDF5 depth file plus its truth."""
+    from .synth import SCENES, SynthConfig, generate, write_scene
+
+    if scene not in SCENES:
+        raise InputError(f"unknown scene (choose from {', '.join(SCENES)})", field="--scene")
+    cfg = SynthConfig(
+        scene=scene,
+        cameras=cameras,
+        seed=seed,
+        noise=noise.value,
+        frames=frames,
+        width=width,
+        height=height or round(width * 9 / 16),
+        init_rotation_deg=init_rotation,
+        init_translation_m=init_translation,
+    )
+    with console.status(f"ray-casting scene '{scene}'…"):
+        generated = generate(cfg)
+        paths = write_scene(generated, output)
+    for kind, path in paths.items():
+        out.print(f"{kind:>6}: {path}")
+
+
+@app.command()
+def demo(
+    output: Annotated[Optional[Path], typer.Argument(help="where to write the scene and results (default: a temporary directory)")] = None,
+    scene: Annotated[str, typer.Option(help="synthetic scene")] = "furnished",
+    stage: Annotated[str, typer.Option(help="last stage to run")] = "icp",
+) -> None:
+    """Generate the default synthetic rig, refine it, and print the errors against its truth."""
+    from .pipeline import refine as run_refine, write_outputs
+    from .synth import SynthConfig, generate, write_scene
+
+    output = output or Path(tempfile.mkdtemp(prefix="rigcal-demo-"))
+    with console.status(f"ray-casting the '{scene}' scene (4 ZED-like HD720 cameras, 10 frames)…"):
+        generated = generate(SynthConfig(scene=scene))
+        paths = write_scene(generated, output)
+    out.print(f"scene written to {paths['depth']} (truth: {paths['truth']})")
+    result = run_refine(paths["depth"], stage, progress=_progress_printer(True))
+    written = write_outputs(result, output / "result")
+    _print_result(result, written)
+    from .io.calibration import read_calibration
+
+    _print_truth_errors(result, read_calibration(paths["truth"]))
+
+
+@app.command()
+def stages() -> None:
+    """List the installed calibration stages (entry-point group rigcal.stages)."""
+    from .stages import available_stages
+
+    for name, cls in available_stages().items():
+        requires = ", ".join(getattr(cls, "requires", ())) or "–"
+        out.print(f"[bold]{name}[/bold] (after: {requires}) — {cls.summary}  [dim]{cls.__module__}[/dim]")
+
+
+@app.command()
+def version() -> None:
+    """Print the rigcal version."""
+    out.print(__version__)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run the app, turning rigcal's errors into one line and an exit status."""
+    try:
+        app(args=argv, standalone_mode=False)
+    except (InputError, CalibrationError) as exc:
+        console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        return exc.exit_code
+    except typer.Exit as exc:
+        return exc.exit_code
+    except typer.Abort:
+        console.print("aborted")
+        return 130
+    except Exception as exc:  # click usage errors
+        import click
+
+        if isinstance(exc, click.ClickException):
+            exc.show()
+            return exc.exit_code
+        raise
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""The two ways rigcal refuses to go on.
+
+``InputError`` is bad input: it names the file, the camera and the field so
+that the CLI can print one line and exit with status 2. ``CalibrationError``
+means the data was read but cannot be calibrated at all (exit status 3).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class InputError(Exception):
+    """Bad input, reported as one line: ``file: camera 'x': field: message``."""
+
+    exit_code = 2
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | Path | None = None,
+        camera: str | None = None,
+        field: str | None = None,
+    ) -> None:
+        self.message = message
+        self.file = None if file is None else str(file)
+        self.camera = camera
+        self.field = field
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = []
+        if self.file:
+            parts.append(self.file)
+        if self.camera is not None:
+            parts.append(f"camera '{self.camera}'")
+        if self.field:
+            parts.append(self.field)
+        parts.append(self.message)
+        return ": ".join(parts)
+
+
+class CalibrationError(Exception):
+    """The input was valid but no calibration can be made from it."""
+
+    exit_code = 3

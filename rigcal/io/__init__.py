@@ -1,0 +1,26 @@
+"""Readers and writers. Readers return a :class:`rigcal.rig.Dataset`; they never do geometry."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import InputError
+from ..rig import Dataset
+
+
+def read_dataset(path: str | Path, **options) -> Dataset:
+    """Read any supported input (HDF5 depth file; MCAP recordings when supported)."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("no such file", file=path)
+    if path.is_dir():
+        raise InputError("is a directory, expected an HDF5 depth file", file=path)
+    with open(path, "rb") as f:
+        magic = f.read(8)
+    if magic == b"\x89HDF\r\n\x1a\n":
+        from .hdf5 import read_depth_file
+
+        return read_depth_file(path, **options)
+    if magic.startswith(b"\x89MCAP"):
+        raise InputError("MCAP input is not supported by this version yet", file=path)
+    raise InputError("not an HDF5 depth file (expected the HDF5 signature)", file=path)

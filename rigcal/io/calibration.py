@@ -1,0 +1,147 @@
+"""``calibration.json`` (``rigcal.calibration`` version 1; data_schemas/calibration.schema.json).
+
+The full form records the reference camera, the world convention, every
+sensor's ``world_from_sensor`` with intrinsics and uncertainty, the stages
+run, every pose-graph edge and all warnings. The reader also accepts the
+minimal form ``{format, version, reference, sensors: {name: {world_from_sensor}}}``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__, poses
+from ..errors import InputError
+from .atomic import write_text
+
+FORMAT = "rigcal.calibration"
+VERSION = 1
+WORLD_CONVENTION = {
+    "up": "+Y",
+    "floor": "y = 0 after the ground stage",
+    "units": "meters",
+    "camera_axes": "OpenCV (x right, y down, z forward)",
+    "pose_naming": "a_from_b maps points in frame b into frame a",
+}
+
+
+@dataclass
+class Calibration:
+    """A calibration as read back: poses, reference, and whatever else the file held."""
+
+    reference: str
+    world_from_sensor: dict[str, np.ndarray]
+    extra: dict[str, Any] = field(default_factory=dict)
+    source: Path | None = None
+
+
+def _matrix(value, file: Path, camera: str, key: str) -> np.ndarray:
+    try:
+        m = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("expected a 4×4 array of numbers", file=file, camera=camera, field=key) from None
+    if m.shape != (4, 4):
+        raise InputError(f"expected a 4×4 matrix, found shape {m.shape}", file=file, camera=camera, field=key)
+    if not poses.is_rigid(m, tol=1e-4):
+        raise InputError("is not a rigid transform", file=file, camera=camera, field=key)
+    return poses.make_pose(poses.nearest_rotation(m[:3, :3]), m[:3, 3])
+
+
+def read_calibration(path: str | Path) -> Calibration:
+    """Read a full or minimal ``calibration.json``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", file=path) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"not valid JSON ({exc})", file=path) from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise InputError(f"field 'format' must be {FORMAT!r}", file=path, field="format")
+    if int(doc.get("version", 0)) != VERSION:
+        raise InputError(f"unsupported version {doc.get('version')!r} (expected {VERSION})", file=path, field="version")
+    sensors = doc.get("sensors")
+    if not isinstance(sensors, dict) or not sensors:
+        raise InputError("expected an object of sensors", file=path, field="sensors")
+    world_from_sensor = {}
+    for name, entry in sensors.items():
+        if not isinstance(entry, dict) or "world_from_sensor" not in entry:
+            raise InputError("missing", file=path, camera=name, field="world_from_sensor")
+        world_from_sensor[name] = _matrix(entry["world_from_sensor"], path, name, "world_from_sensor")
+    reference = doc.get("reference", next(iter(sensors)))
+    if reference not in sensors:
+        raise InputError(f"reference {reference!r} is not one of the sensors", file=path, field="reference")
+    extra = {k: v for k, v in doc.items() if k not in ("format", "version", "reference", "sensors")}
+    extra["sensor_entries"] = sensors
+    return Calibration(reference, world_from_sensor, extra, path)
+
+
+def _rounded(matrix: np.ndarray) -> list[list[float]]:
+    return [[round(float(x), 12) for x in row] for row in matrix]
+
+
+def calibration_document(result) -> dict[str, Any]:
+    """The full ``calibration.json`` document of a :class:`rigcal.pipeline.RefineResult`."""
+    rig = result.rig
+    sensors = {}
+    for name, sensor in rig.sensors.items():
+        intr = sensor.intrinsics
+        initial = result.initial_rig.world_from_camera[name]
+        delta = poses.invert(initial) @ rig.world_from_camera[name]
+        sensors[name] = {
+            "world_from_sensor": _rounded(rig.world_from_camera[name]),
+            "cam_from_rig": _rounded(rig.cam_from_rig(name)),
+            "intrinsics": {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy},
+            "width": intr.width,
+            "height": intr.height,
+            "model": sensor.model,
+            "uncertainty": result.uncertainty.get(name),
+            "correction": {
+                "rotation_deg": round(poses.rotation_angle_deg(delta[:3, :3]), 6),
+                "translation_mm": round(1000.0 * float(np.linalg.norm(rig.world_from_camera[name][:3, 3] - initial[:3, 3])), 3),
+            },
+            "flags": result.flags.get(name, []),
+        }
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "rigcal_version": __version__,
+        "reference": rig.reference,
+        "world": WORLD_CONVENTION,
+        "input": str(result.source),
+        "sensors": sensors,
+        "stages": [
+            {
+                "name": r.name,
+                "seconds": round(r.seconds, 3),
+                "config": r.config,
+                "summary": r.summary,
+                "cameras": r.cameras,
+                "failed": r.failed,
+            }
+            for r in result.reports
+        ],
+        "edges": [e for r in result.reports for e in r.edges],
+        "warnings": [w.to_json() for w in result.warnings],
+    }
+
+
+def write_calibration(path: str | Path, result) -> Path:
+    """Write the full ``calibration.json`` atomically."""
+    doc = calibration_document(result)
+    return write_text(path, json.dumps(doc, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")

@@ -1,0 +1,134 @@
+"""COLMAP outputs: ``rig_config.json`` and write-back into an existing sparse model.
+
+In COLMAP's rig model the rig frame is the reference camera's frame, so a
+sensor's pose is ``cam_from_rig = inverse(world_from_cam) · world_from_ref``.
+``rig_config.json`` writes its rotation as a quaternion ``[w, x, y, z]``;
+pycolmap's ``Rotation3d`` takes ``[x, y, z, w]``. No pycolmap function writes
+this JSON, so it is written here and checked with ``pycolmap.read_rig_config``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import poses
+from ..errors import InputError
+from ..rig import Rig
+from .atomic import write_text
+
+MODEL_FILES = ("cameras", "images", "points3D", "rigs", "frames")
+
+
+def rig_config(rig: Rig) -> list[dict]:
+    """The ``rig_config.json`` document: one rig, the reference first."""
+    cameras = [{"image_prefix": f"{rig.reference}/", "ref_sensor": True}]
+    for name in rig.names:
+        if name == rig.reference:
+            continue
+        cam_from_rig = rig.cam_from_rig(name)
+        cameras.append(
+            {
+                "image_prefix": f"{name}/",
+                "cam_from_rig_rotation": [float(x) for x in poses.quat_wxyz_from_matrix(cam_from_rig[:3, :3])],
+                "cam_from_rig_translation": [float(x) for x in cam_from_rig[:3, 3]],
+            }
+        )
+    return [{"cameras": cameras}]
+
+
+def write_rig_config(path: str | Path, rig: Rig) -> Path:
+    return write_text(path, json.dumps(rig_config(rig), indent=2) + "\n")
+
+
+def rigid3d(a_from_b: np.ndarray):
+    """pycolmap ``Rigid3d`` of a 4×4 pose (pycolmap rejects 4×4 input, takes 3×4)."""
+    import pycolmap
+
+    return pycolmap.Rigid3d(np.ascontiguousarray(a_from_b[:3, :]))
+
+
+def pose_of_rigid3d(rigid) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :] = np.asarray(rigid.matrix())
+    return m
+
+
+def _camera_ids_by_name(reconstruction, path: Path, names: list[str]) -> dict[str, int]:
+    """Map rigcal camera names to COLMAP camera ids through the image prefix ``<name>/``."""
+    found: dict[str, int] = {}
+    for image in reconstruction.images.values():
+        prefix = image.name.split("/", 1)[0] if "/" in image.name else None
+        if prefix in names:
+            previous = found.setdefault(prefix, image.camera_id)
+            if previous != image.camera_id:
+                raise InputError(
+                    f"images under '{prefix}/' belong to several COLMAP cameras ({previous}, {image.camera_id})",
+                    file=path,
+                    camera=prefix,
+                    field="images",
+                )
+    return found
+
+
+def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None) -> dict:
+    """Set every known camera's ``sensor_from_rig`` in the model's rigs; back up first.
+
+    Cameras are matched by image name prefix ``<camera name>/``. The original
+    model files are copied to ``backup_root/backup-<time>/`` (default: inside
+    ``model_dir``) before the new model replaces them file by file.
+    Returns what was changed.
+    """
+    import pycolmap
+
+    model_dir = Path(model_dir)
+    if not model_dir.is_dir():
+        raise InputError("COLMAP model directory not found", file=model_dir)
+    try:
+        reconstruction = pycolmap.Reconstruction(str(model_dir))
+    except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
+        raise InputError(f"cannot be read as a COLMAP sparse model ({exc})", file=model_dir) from None
+    ids = _camera_ids_by_name(reconstruction, model_dir, rig.names)
+    if not ids:
+        raise InputError(
+            f"no image names start with a camera prefix ({', '.join(n + '/' for n in rig.names)})", file=model_dir
+        )
+    changed = {}
+    for rig_id, colmap_rig in reconstruction.rigs.items():
+        ref_id = colmap_rig.ref_sensor_id.id
+        ref_name = next((n for n, c in ids.items() if c == ref_id), None)
+        if ref_name is None:
+            continue
+        world_from_ref = rig.world_from_camera[ref_name]
+        for sensor in colmap_rig.non_ref_sensors:
+            name = next((n for n, c in ids.items() if c == sensor.id), None)
+            if name is None:
+                continue
+            cam_from_rig = poses.cam_from_rig(rig.world_from_camera[name], world_from_ref)
+            colmap_rig.set_sensor_from_rig(sensor, rigid3d(cam_from_rig))
+            changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
+    if not changed:
+        raise InputError("no rig in the model holds two of the calibrated cameras", file=model_dir, field="rigs")
+
+    backup = Path(backup_root or model_dir) / time.strftime("backup-%Y%m%d-%H%M%S")
+    backup.mkdir(parents=True, exist_ok=False)
+    originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
+    for p in originals:
+        shutil.copy2(p, backup / p.name)
+    staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
+    try:
+        if any(p.suffix == ".txt" for p in originals) and not any(p.suffix == ".bin" for p in originals):
+            reconstruction.write_text(str(staging))
+        else:
+            reconstruction.write_binary(str(staging))
+        for p in staging.iterdir():
+            os.replace(p, model_dir / p.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return {"backup": str(backup), "sensors": changed}

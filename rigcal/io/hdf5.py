@@ -1,0 +1,219 @@
+"""The HDF5 depth file (``rigcal.depth`` version 1, see data_schemas/depth_hdf5.md).
+
+The reader validates every dataset it uses and raises :class:`InputError`
+naming the file, the camera and the dataset. Depth comes out in metres with
+NaN for no data. Raw frames are read only when ``pooled_depth`` is missing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .. import poses
+from ..errors import InputError
+from ..pooling import pool_confidence, pool_median
+from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor
+from .atomic import atomic_path
+
+FORMAT = "depth"
+VERSION = 1
+UNIT_SCALE = {"meters": 1.0, "millimeters": 1e-3}
+
+
+def _attr_str(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+class _CameraReader:
+    """Reads one ``/cameras/<name>`` group, naming the dataset in every error."""
+
+    def __init__(self, path: Path, name: str, group: h5py.Group) -> None:
+        self.path, self.name, self.group = path, name, group
+
+    def fail(self, field: str, message: str) -> InputError:
+        return InputError(message, file=self.path, camera=self.name, field=field)
+
+    def attr_int(self, key: str) -> int:
+        if key not in self.group.attrs:
+            raise self.fail(f"attribute '{key}'", "missing")
+        value = self.group.attrs[key]
+        try:
+            number = int(np.asarray(value).item())
+        except (TypeError, ValueError):
+            raise self.fail(f"attribute '{key}'", f"expected an integer, got {value!r}") from None
+        if number <= 0:
+            raise self.fail(f"attribute '{key}'", f"must be positive, got {number}")
+        return number
+
+    def dataset(self, key: str, shape: tuple | None = None, required: bool = True) -> h5py.Dataset | None:
+        if key not in self.group:
+            if required:
+                raise self.fail(key, "missing dataset")
+            return None
+        ds = self.group[key]
+        if not isinstance(ds, h5py.Dataset):
+            raise self.fail(key, "expected a dataset, found a group")
+        if ds.dtype.kind not in "fiu":
+            raise self.fail(key, f"expected numbers, found dtype {ds.dtype}")
+        if shape is not None and (len(ds.shape) != len(shape) or any(
+            want is not None and got != want for got, want in zip(ds.shape, shape)
+        )):
+            want = "×".join("N" if s is None else str(s) for s in shape)
+            raise self.fail(key, f"expected shape ({want}), found {ds.shape}")
+        return ds
+
+    def read(self) -> tuple[Sensor, DepthObservation, np.ndarray | None]:
+        width, height = self.attr_int("width"), self.attr_int("height")
+        units = _attr_str(self.group.attrs.get("depth_units", "meters"))
+        if units not in UNIT_SCALE:
+            raise self.fail("attribute 'depth_units'", f"unknown unit {units!r} (expected 'meters' or 'millimeters')")
+        scale = UNIT_SCALE[units]
+
+        k = np.asarray(self.dataset("intrinsics", (3, 3))[()], dtype=float)
+        if not np.all(np.isfinite(k)):
+            raise self.fail("intrinsics", "contains NaN or infinity")
+        if k[0, 0] <= 0 or k[1, 1] <= 0 or k[0, 2] <= 0 or k[1, 2] <= 0:
+            raise self.fail("intrinsics", f"fx, fy, cx, cy must be positive, got {k[0,0]}, {k[1,1]}, {k[0,2]}, {k[1,2]}")
+        intrinsics = Intrinsics.from_matrix(k, width, height)
+        model = _attr_str(self.group.attrs["model"]) if "model" in self.group.attrs else None
+        baseline = float(self.group.attrs["baseline_m"]) if "baseline_m" in self.group.attrs else None
+
+        pooled = self.dataset("pooled_depth", (height, width), required=False)
+        raw = self.group.get("raw_frames")
+        frame_count, stamps = 0, None
+        raw_depth = raw_conf = None
+        if raw is not None:
+            raw_reader = _CameraReader(self.path, self.name, raw)
+            raw_depth = raw_reader.dataset("depth_map", (None, height, width))
+            frame_count = raw_depth.shape[0]
+            raw_conf = raw_reader.dataset("confidence_map", (frame_count, height, width), required=False)
+            ts = raw_reader.dataset("timestamp_ns", (frame_count,), required=False)
+            stamps = None if ts is None else np.asarray(ts[()], dtype=np.int64)
+        conf_ds = self.dataset("pooled_confidence", (height, width), required=False)
+
+        if pooled is not None:
+            depth = np.asarray(pooled[()], dtype=np.float32)
+            confidence = None if conf_ds is None else np.asarray(conf_ds[()], dtype=np.float32)
+        elif raw_depth is not None:
+            frames = np.asarray(raw_depth[()], dtype=np.float32)
+            depth = pool_median(frames)
+            if conf_ds is not None:
+                confidence = np.asarray(conf_ds[()], dtype=np.float32)
+            elif raw_conf is not None:
+                confidence = pool_confidence(np.asarray(raw_conf[()]), frames)
+            else:
+                confidence = None
+        else:
+            raise self.fail("pooled_depth", "missing, and there are no raw_frames/depth_map to pool")
+
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth * np.float32(scale), np.float32(np.nan))
+        if not np.any(np.isfinite(depth)):
+            raise self.fail("pooled_depth", "has no valid depth (all zero, NaN or infinite)")
+
+        pose_ds = self.dataset("world_from_camera", (4, 4), required=False)
+        world_from_camera = None
+        if pose_ds is not None:
+            world_from_camera = np.asarray(pose_ds[()], dtype=float)
+            if not poses.is_rigid(world_from_camera, tol=1e-4):
+                raise self.fail("world_from_camera", "is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
+            world_from_camera = poses.make_pose(poses.nearest_rotation(world_from_camera[:3, :3]), world_from_camera[:3, 3])
+
+        sensor = Sensor(self.name, intrinsics, model=model, baseline_m=baseline)
+        observation = DepthObservation(depth, confidence, frame_count, stamps)
+        return sensor, observation, world_from_camera
+
+
+def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
+    """Read a ``rigcal.depth`` HDF5 file into a :class:`Dataset`."""
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except FileNotFoundError:
+        raise InputError("no such file", file=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot be opened as HDF5 ({exc.__class__.__name__})", file=path) from None
+    with f:
+        fmt = _attr_str(f.attrs.get("rigcal_format", FORMAT))
+        if fmt != FORMAT:
+            raise InputError(f"attribute rigcal_format is {fmt!r}, expected {FORMAT!r}", file=path)
+        version = int(f.attrs.get("rigcal_version", VERSION))
+        if version > VERSION:
+            raise InputError(f"rigcal_version {version} is newer than this rigcal understands ({VERSION})", file=path)
+        cams = f.get("cameras")
+        if not isinstance(cams, h5py.Group) or len(cams) == 0:
+            raise InputError("no /cameras/<name> groups found", file=path, field="/cameras")
+        sensors, observations, initial = {}, {}, {}
+        for name in cams:
+            group = cams[name]
+            if not isinstance(group, h5py.Group):
+                raise InputError("expected a group per camera", file=path, camera=name)
+            sensor, obs, pose = _CameraReader(path, name, group).read()
+            sensors[name], observations[name] = sensor, obs
+            initial[name] = pose
+    ref = reference or next(iter(sensors))
+    if ref not in sensors:
+        raise InputError(f"unknown reference camera (cameras: {', '.join(sensors)})", file=path, camera=ref)
+    world_from_camera = {n: (np.eye(4) if p is None else p) for n, p in initial.items()}
+    rig = Rig(sensors, world_from_camera, ref)
+    return Dataset(rig, observations, path, {n: p is not None for n, p in initial.items()})
+
+
+def write_depth_file(
+    path: str | Path,
+    rig: Rig,
+    observations: dict[str, DepthObservation],
+    raw_frames: dict[str, dict[str, np.ndarray]] | None = None,
+    *,
+    depth_units: str = "meters",
+    write_pooled: bool = True,
+    write_poses: bool = True,
+) -> Path:
+    """Write a ``rigcal.depth`` file atomically.
+
+    ``raw_frames[name]`` may hold ``depth_map`` (N,H,W metres), ``confidence_map``
+    and ``timestamp_ns``. ``write_pooled=False`` leaves only the raw frames,
+    which readers must pool themselves.
+    """
+    scale = 1.0 / UNIT_SCALE[depth_units]
+    raw_frames = raw_frames or {}
+
+    def to_file_units(depth: np.ndarray) -> np.ndarray:
+        out = np.where(np.isfinite(depth), depth * scale, 0.0)
+        return out.astype(np.float32)
+
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["rigcal_format"] = FORMAT
+            f.attrs["rigcal_version"] = VERSION
+            cams = f.create_group("cameras")
+            for name, sensor in rig.sensors.items():
+                g = cams.create_group(name)
+                intr = sensor.intrinsics
+                g.attrs["width"], g.attrs["height"] = intr.width, intr.height
+                g.attrs["depth_units"] = depth_units
+                if sensor.model:
+                    g.attrs["model"] = sensor.model
+                if sensor.baseline_m:
+                    g.attrs["baseline_m"] = sensor.baseline_m
+                g.create_dataset("intrinsics", data=intr.matrix)
+                obs = observations.get(name)
+                if write_pooled and obs is not None:
+                    g.create_dataset("pooled_depth", data=to_file_units(obs.depth))
+                    if obs.confidence is not None:
+                        g.create_dataset("pooled_confidence", data=obs.confidence.astype(np.float32))
+                if write_poses:
+                    g.create_dataset("world_from_camera", data=rig.world_from_camera[name])
+                raw = raw_frames.get(name)
+                if raw:
+                    r = g.create_group("raw_frames")
+                    n, h, w = raw["depth_map"].shape
+                    opts = dict(chunks=(1, h, w), compression="gzip", compression_opts=1, shuffle=True)
+                    r.create_dataset("depth_map", data=to_file_units(raw["depth_map"]), **opts)
+                    if "confidence_map" in raw:
+                        r.create_dataset("confidence_map", data=raw["confidence_map"].astype(np.float32), **opts)
+                    if "timestamp_ns" in raw:
+                        r.create_dataset("timestamp_ns", data=np.asarray(raw["timestamp_ns"], dtype=np.int64))
+    return Path(path)

@@ -1,0 +1,169 @@
+"""``refine()``: read → rig model → stages → result, as in DESIGN.md.
+
+    result = rigcal.refine("scene.h5", stage="icp")
+    rigcal.pipeline.write_outputs(result, "out/")
+
+Stages run in dependency order up to and including ``stage``; each gets its
+own validated config section (``config={"icp": {...}}``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from . import __version__
+from .errors import InputError
+from .io import read_dataset
+from .io.calibration import Calibration, read_calibration, write_calibration
+from .io.colmap import update_colmap_model, write_rig_config
+from .rig import Dataset, Rig
+from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
+
+
+@dataclass
+class RefineResult:
+    """Everything a run produced; writers turn it into files."""
+
+    source: Path
+    initial_rig: Rig
+    rig: Rig
+    reports: list[StageReport]
+    warnings: list[Warning_]
+    uncertainty: dict[str, dict[str, list[float]]]
+    flags: dict[str, list[str]]
+    dataset: Dataset
+    cache: dict[str, Any] = field(default_factory=dict, repr=False)
+    version: str = __version__
+
+    @property
+    def stages(self) -> list[str]:
+        return [r.name for r in self.reports]
+
+
+def load_config(path: str | Path | None) -> dict[str, dict]:
+    """A ``--config`` file: JSON ``{"ground": {...}, "icp": {...}}`` (one section per stage)."""
+    if path is None:
+        return {}
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError("no such file", file=path) from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"not valid JSON ({exc})", file=path) from None
+    if not isinstance(doc, dict) or not all(isinstance(v, dict) for v in doc.values()):
+        raise InputError("expected an object with one object per stage name", file=path)
+    return doc
+
+
+def initial_rig(dataset: Dataset, init: Calibration | None, reference: str | None) -> Rig:
+    """The rig to start from: the file's poses, overridden by ``--init``, with the chosen reference."""
+    rig = dataset.rig
+    if init is not None:
+        unknown = sorted(set(init.world_from_sensor) - set(rig.sensors))
+        if unknown and not set(init.world_from_sensor) & set(rig.sensors):
+            raise InputError(
+                f"names no camera of the input (it has {', '.join(unknown)}; the input has {', '.join(rig.names)})",
+                file=init.source,
+                field="sensors",
+            )
+        rig = rig.with_poses({n: p for n, p in init.world_from_sensor.items() if n in rig.sensors})
+    has_pose = {n: dataset.has_initial_pose.get(n, True) or (init is not None and n in init.world_from_sensor) for n in rig.names}
+    missing = [n for n, ok in has_pose.items() if not ok]
+    if missing:
+        raise InputError(
+            "no initial extrinsic (add world_from_camera to the file or pass --init calibration.json)",
+            file=dataset.source,
+            camera=missing[0],
+            field="world_from_camera",
+        )
+    if reference is not None:
+        if reference not in rig.sensors:
+            raise InputError(
+                f"unknown reference camera (cameras: {', '.join(rig.names)})", file=dataset.source, camera=reference
+            )
+        rig = rig.with_reference(reference)
+    return rig
+
+
+def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, dict], source: Path | None) -> dict:
+    unknown = sorted(set(config) - set(stages))
+    if unknown:
+        raise InputError(f"config names unknown stage(s) {', '.join(unknown)}", file=source)
+    out = {}
+    for name in chain:
+        try:
+            out[name] = stages[name].Config(**config.get(name, {}))
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(x) for x in err["loc"])
+            raise InputError(err["msg"], file=source, field=f"{name}.{where}") from None
+    return out
+
+
+def refine(
+    data: Dataset | str | Path,
+    stage: str = "icp",
+    config: dict[str, dict] | None = None,
+    *,
+    reference: str | None = None,
+    init: Calibration | str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+    config_source: Path | None = None,
+) -> RefineResult:
+    """Run every stage up to and including ``stage`` and return the refined rig."""
+    dataset = data if isinstance(data, Dataset) else read_dataset(data)
+    if init is not None and not isinstance(init, Calibration):
+        init = read_calibration(init)
+    start = initial_rig(dataset, init, reference)
+    stages = available_stages()
+    try:
+        chain = stage_chain(stage, stages)
+    except KeyError as exc:
+        raise InputError(str(exc.args[0]), field="--stage") from None
+    configs = stage_configs(chain, stages, config or {}, config_source)
+
+    ctx = StageContext(dataset, start, progress)
+    reports = []
+    for name in chain:
+        ctx.progress(f"stage {name}: {stages[name].summary}")
+        began = time.perf_counter()
+        report = stages[name]().run(ctx, configs[name])
+        report.seconds = time.perf_counter() - began
+        report.config = configs[name].model_dump(mode="json")
+        reports.append(report)
+    return RefineResult(
+        source=dataset.source,
+        initial_rig=start,
+        rig=ctx.rig,
+        reports=reports,
+        warnings=ctx.warnings,
+        uncertainty=ctx.uncertainty,
+        flags=ctx.flags,
+        dataset=dataset,
+        cache=ctx.cache,
+    )
+
+
+def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | Path | None = None) -> dict[str, Path]:
+    """Write calibration.json, rig_config.json, report.html (and update a COLMAP model)."""
+    from .report import write_report
+
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    written = {
+        "calibration": write_calibration(outdir / "calibration.json", result),
+        "rig_config": write_rig_config(outdir / "rig_config.json", result.rig),
+    }
+    if colmap_model is not None:
+        summary = update_colmap_model(colmap_model, result.rig)
+        written["colmap_backup"] = Path(summary["backup"])
+    written["report"] = write_report(outdir / "report.html", result)
+    return written

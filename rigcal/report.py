@@ -1,0 +1,167 @@
+"""``report.html``: what a person checks before trusting a calibration.
+
+Self-contained (inline SVG, no scripts, no external files): the verdict and
+warnings first, then per camera the correction and uncertainty, per stage its
+figures and pose-graph edges, a top-down view of the near-floor points before
+and after, and the inputs, parameters and rigcal version.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import poses
+from .io.atomic import write_text
+from .unproject import unproject
+
+PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
+CSS = """
+body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
+h1{margin-bottom:0} .sub{color:#666;margin-top:.2em}
+table{border-collapse:collapse;margin:.6em 0 1.4em} td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
+th{background:#f3f3f3} td.l,th.l{text-align:left}
+.ok{color:#1a7f37;font-weight:600} .bad{color:#b42318;font-weight:600}
+.warn{background:#fff4e5;border-left:4px solid #f79009;padding:.4em .8em;margin:.3em 0}
+.figs{display:flex;gap:1em;flex-wrap:wrap} figure{margin:0} figcaption{text-align:center;color:#555}
+pre{background:#f6f6f6;padding:.6em;overflow:auto;font-size:85%}
+"""
+
+
+def _e(value) -> str:
+    return html.escape(str(value))
+
+
+def _fmt(value, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    if isinstance(value, (list, tuple)):
+        return ", ".join(_fmt(v, digits) for v in value)
+    return _e(value)
+
+
+def _table(headers: list[str], rows: list[list], left: int = 1) -> str:
+    head = "".join(f"<th class='{'l' if i < left else ''}'>{_e(h)}</th>" for i, h in enumerate(headers))
+    body = "".join(
+        "<tr>" + "".join(f"<td class='{'l' if i < left else ''}'>{_fmt(c)}</td>" for i, c in enumerate(row)) + "</tr>"
+        for row in rows
+    )
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def _band_points(result, rig, name: str, max_points: int = 1500) -> np.ndarray:
+    """World XZ of near-floor points of one camera (subsampled), for the top-down view."""
+    cached = result.cache.get("camera_points", {}).get(name)
+    if cached is None:
+        sensor, obs = result.dataset.rig.sensors[name], result.dataset.observations[name]
+        stride = max(1, sensor.intrinsics.width // 160)
+        from .unproject import UnprojectConfig
+
+        cached = unproject(sensor, obs, UnprojectConfig(stride=stride))
+    pts = poses.transform_points(rig.world_from_camera[name], cached.points)
+    pts = pts[(pts[:, 1] > -0.1) & (pts[:, 1] < 0.35)]
+    if len(pts) > max_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
+    return pts[:, [0, 2]]
+
+
+def topdown_svg(result, rig, title: str, size: int = 480) -> str:
+    """Top-down (XZ) scatter of every camera's near-floor points, coloured by camera."""
+    clouds = {n: _band_points(result, rig, n) for n in rig.names}
+    centres = {n: rig.world_from_camera[n][[0, 2], 3] for n in rig.names}
+    allpts = np.vstack([c for c in clouds.values() if len(c)] + [np.array(list(centres.values()))])
+    lo, hi = allpts.min(axis=0) - 0.2, allpts.max(axis=0) + 0.2
+    scale = (size - 20) / max(float(np.max(hi - lo)), 1e-6)
+
+    def xy(p):
+        return 10 + (p[..., 0] - lo[0]) * scale, size - 10 - (p[..., 1] - lo[1]) * scale
+
+    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{size}' height='{size}' style='background:#fafafa;border:1px solid #ddd'>"]
+    for i, (name, pts) in enumerate(clouds.items()):
+        colour = PALETTE[i % len(PALETTE)]
+        x, y = xy(pts)
+        parts.append("".join(f"<circle cx='{a:.1f}' cy='{b:.1f}' r='1' fill='{colour}' fill-opacity='0.5'/>" for a, b in zip(x, y)))
+        cx, cy = xy(centres[name])
+        parts.append(f"<rect x='{cx-4:.1f}' y='{cy-4:.1f}' width='8' height='8' fill='{colour}'/>")
+        parts.append(f"<text x='{cx+6:.1f}' y='{cy-6:.1f}' font-size='12' fill='{colour}'>{_e(name)}</text>")
+    parts.append("</svg>")
+    return f"<figure>{''.join(parts)}<figcaption>{_e(title)}</figcaption></figure>"
+
+
+def render_report(result) -> str:
+    failed = sorted({n for r in result.reports for n in r.failed})
+    verdict = (
+        f"<p class='bad'>{len(failed)} camera(s) could not be calibrated and were left unchanged: {_e(', '.join(failed))}</p>"
+        if failed
+        else "<p class='ok'>Every camera was calibrated.</p>"
+    )
+    warnings = "".join(
+        f"<div class='warn'><b>{_e(w.stage)}</b>: {_e(w.message)}</div>" for w in result.warnings
+    ) or "<p>No warnings.</p>"
+
+    cam_rows = []
+    for name in result.rig.names:
+        before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
+        delta = poses.invert(before) @ after
+        unc = result.uncertainty.get(name) or {}
+        cam_rows.append(
+            [
+                name + (" (reference)" if name == result.rig.reference else ""),
+                poses.rotation_angle_deg(delta[:3, :3]),
+                1000 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])),
+                poses.yaw_deg(after[:3, :3]) - poses.yaw_deg(before[:3, :3]),
+                1000 * float(after[1, 3] - before[1, 3]),
+                unc.get("rotation_deg"),
+                unc.get("translation_mm"),
+                ", ".join(result.flags.get(name, [])) or "–",
+            ]
+        )
+    cameras = _table(
+        ["camera", "rotation Δ (°)", "translation Δ (mm)", "yaw Δ (°)", "height Δ (mm)", "σ rotation x,y,z (°)", "σ translation x,y,z (mm)", "flags"],
+        cam_rows,
+    )
+
+    stage_parts = []
+    for report in result.reports:
+        rows = []
+        keys: list[str] = []
+        for figs in report.cameras.values():
+            keys += [k for k, v in figs.items() if k not in keys and not isinstance(v, (dict, list))]
+        for name, figs in report.cameras.items():
+            rows.append([name] + [figs.get(k) for k in keys])
+        section = f"<h3>Stage {_e(report.name)} ({report.seconds:.2f} s)</h3>"
+        if report.summary:
+            section += "<p>" + "; ".join(f"{_e(k)}: {_fmt(v)}" for k, v in report.summary.items() if not isinstance(v, dict)) + "</p>"
+        if rows:
+            section += _table(["camera"] + keys, rows)
+        if report.edges:
+            ekeys: list[str] = []
+            for edge in report.edges:
+                ekeys += [k for k, v in edge.items() if k not in ekeys and not isinstance(v, dict)]
+            section += "<h4>Pose-graph edges</h4>" + _table(ekeys, [[e.get(k) for k in ekeys] for e in report.edges], left=2)
+        stage_parts.append(section)
+
+    figures = "<div class='figs'>" + topdown_svg(result, result.initial_rig, "near-floor points, initial poses") + topdown_svg(
+        result, result.rig, "near-floor points, refined poses"
+    ) + "</div>"
+    params = json.dumps({r.name: r.config for r in result.reports}, indent=2)
+    return f"""<!doctype html><html><head><meta charset='utf-8'><title>rigcal report</title><style>{CSS}</style></head><body>
+<h1>rigcal calibration report</h1>
+<p class='sub'>input {_e(result.source)} · stages {_e(' → '.join(result.stages))} · reference camera {_e(result.rig.reference)} · rigcal {_e(result.version)}</p>
+<h2>Verdict</h2>{verdict}
+<h2>Warnings</h2>{warnings}
+<h2>Cameras</h2><p>Corrections are from the initial pose to the refined pose, in the world frame (+Y up, floor at y = 0).</p>{cameras}
+<h2>Rig at a glance (top-down, X right, Z up the page)</h2>{figures}
+<h2>Stages</h2>{''.join(stage_parts)}
+<h2>Parameters</h2><pre>{_e(params)}</pre>
+</body></html>
+"""
+
+
+def write_report(path: str | Path, result) -> Path:
+    return write_text(path, render_report(result))

@@ -1,0 +1,116 @@
+"""The rig model every reader produces and every stage and writer consumes.
+
+A :class:`Rig` is a set of named depth cameras (:class:`Sensor`), one of them
+the reference, each with a ``world_from_camera`` pose. Depth observations live
+beside it in :class:`DepthObservation`, always in metres with NaN for "no
+data", whatever the file stored. :class:`Dataset` bundles both with the path
+they came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import poses
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics; pixel (u, v) has its centre at (u, v)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    @classmethod
+    def from_matrix(cls, k: np.ndarray, width: int, height: int) -> "Intrinsics":
+        k = np.asarray(k, dtype=float)
+        return cls(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(width), int(height))
+
+    @property
+    def matrix(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, factor: float) -> "Intrinsics":
+        """Intrinsics of the image resized by ``factor`` (pixel centres kept consistent)."""
+        return Intrinsics(
+            self.fx * factor,
+            self.fy * factor,
+            (self.cx + 0.5) * factor - 0.5,
+            (self.cy + 0.5) * factor - 0.5,
+            int(round(self.width * factor)),
+            int(round(self.height * factor)),
+        )
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """One depth camera of the rig, named by a stable id (e.g. its serial)."""
+
+    name: str
+    intrinsics: Intrinsics
+    model: str | None = None
+    baseline_m: float | None = None  # stereo baseline, when known (ZED: 0.12 m)
+
+
+@dataclass
+class DepthObservation:
+    """Pooled depth of one camera, in metres along the optical axis, NaN = no data.
+
+    ``confidence`` follows the ZED convention (1..100, lower is more
+    trustworthy) or is None. ``frame_count`` is how many raw frames the file
+    holds (0 when it only has the pooled map).
+    """
+
+    depth: np.ndarray
+    confidence: np.ndarray | None = None
+    frame_count: int = 0
+    timestamps_ns: np.ndarray | None = None
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.depth) & (self.depth > 0)
+
+
+@dataclass
+class Rig:
+    """Sensors (in a stable order), their ``world_from_camera`` poses and the reference."""
+
+    sensors: dict[str, Sensor]
+    world_from_camera: dict[str, np.ndarray]
+    reference: str
+
+    def __post_init__(self) -> None:
+        if self.reference not in self.sensors:
+            raise KeyError(f"reference camera '{self.reference}' is not in the rig")
+
+    @property
+    def names(self) -> list[str]:
+        return list(self.sensors)
+
+    def cam_from_rig(self, name: str) -> np.ndarray:
+        """COLMAP ``sensor_from_rig`` of a camera: identity for the reference."""
+        return poses.cam_from_rig(self.world_from_camera[name], self.world_from_camera[self.reference])
+
+    def with_poses(self, world_from_camera: dict[str, np.ndarray]) -> "Rig":
+        merged = {**self.world_from_camera, **{k: np.array(v, dtype=float) for k, v in world_from_camera.items()}}
+        return replace(self, world_from_camera=merged)
+
+    def with_reference(self, reference: str) -> "Rig":
+        return replace(self, reference=reference)
+
+
+@dataclass
+class Dataset:
+    """What a reader returns: the rig, its depth, and where it came from."""
+
+    rig: Rig
+    observations: dict[str, DepthObservation]
+    source: Path
+    has_initial_pose: dict[str, bool] = field(default_factory=dict)

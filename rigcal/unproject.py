@@ -1,0 +1,97 @@
+"""Depth map → camera-frame points, with the filters every stage needs.
+
+Drops invalid depth, pixels whose ZED confidence is above a threshold (ZED
+convention: lower is more trustworthy), depth outside a range, and flying
+pixels at depth discontinuities. Each point carries its expected depth noise
+``sigma`` from the stereo model ``σ_z ≈ z²·σ_d/(f·b)``, inflated by confidence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from .rig import DepthObservation, Sensor
+
+ZED_BASELINE_M = 0.12
+
+
+class UnprojectConfig(BaseModel):
+    """How depth pixels become points. Defaults suit ZED cameras indoors."""
+
+    min_depth_m: float = Field(0.3, description="closer depth is discarded")
+    max_depth_m: float = Field(12.0, description="farther depth is discarded")
+    max_confidence: float = Field(
+        50.0, description="ZED confidence threshold (1..100, lower = more trustworthy); pixels above it are dropped"
+    )
+    edge_jump: float = Field(
+        0.04, description="relative depth jump to a 4-neighbour that marks a flying pixel (0.04 = 4 %)"
+    )
+    stride: int = Field(1, ge=1, description="use every n-th pixel in u and v")
+    disparity_noise_px: float = Field(0.2, description="stereo matching noise σ_d in pixels for the noise model")
+
+
+@dataclass
+class CameraPoints:
+    """Points in the camera's optical frame (OpenCV axes), with per-point depth noise."""
+
+    points: np.ndarray  # (N, 3) float64
+    sigma: np.ndarray  # (N,) expected depth noise, metres
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def flying_pixel_mask(depth: np.ndarray, relative_jump: float) -> np.ndarray:
+    """True where a pixel's depth differs from a 4-neighbour by more than ``relative_jump`` of itself."""
+    z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    bad = np.zeros(z.shape, dtype=bool)
+    limit = relative_jump * z
+    for axis in (0, 1):
+        diff = np.abs(np.diff(z, axis=axis))
+        lo = [slice(None)] * 2
+        hi = [slice(None)] * 2
+        lo[axis], hi[axis] = slice(0, -1), slice(1, None)
+        bad[tuple(lo)] |= diff > limit[tuple(lo)]
+        bad[tuple(hi)] |= diff > limit[tuple(hi)]
+    return bad
+
+
+def depth_sigma(z: np.ndarray, fx: float, baseline_m: float, disparity_noise_px: float) -> np.ndarray:
+    """Stereo depth noise ``σ_z = z²·σ_d/(f·b)``."""
+    return z * z * disparity_noise_px / (fx * baseline_m)
+
+
+def unproject(sensor: Sensor, obs: DepthObservation, config: UnprojectConfig | None = None) -> CameraPoints:
+    """Camera-frame points of the usable pixels of ``obs``."""
+    config = config or UnprojectConfig()
+    intr = sensor.intrinsics
+    s = config.stride
+    depth = obs.depth
+    keep = np.isfinite(depth) & (depth >= config.min_depth_m) & (depth <= config.max_depth_m)
+    if config.edge_jump > 0:
+        keep &= ~flying_pixel_mask(depth, config.edge_jump)
+    if obs.confidence is not None:
+        keep &= obs.confidence <= config.max_confidence
+    if s > 1:
+        keep = keep[::s, ::s]
+        depth = depth[::s, ::s]
+        conf = None if obs.confidence is None else obs.confidence[::s, ::s]
+    else:
+        conf = obs.confidence
+    v, u = np.nonzero(keep)
+    z = depth[v, u].astype(np.float64)
+    c = None if conf is None else conf[v, u].astype(np.float64)
+    u = u.astype(np.float64) * s
+    v = v.astype(np.float64) * s
+    points = np.empty((len(z), 3))
+    points[:, 0] = (u - intr.cx) / intr.fx * z
+    points[:, 1] = (v - intr.cy) / intr.fy * z
+    points[:, 2] = z
+    sigma = depth_sigma(z, intr.fx, sensor.baseline_m or ZED_BASELINE_M, config.disparity_noise_px)
+    if c is not None:
+        # ZED confidence 1 (best) .. threshold: inflate noise up to 2x at the threshold.
+        sigma *= 1.0 + c / max(config.max_confidence, 1.0)
+    return CameraPoints(points, sigma)

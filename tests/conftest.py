@@ -1,0 +1,42 @@
+"""Small hand-made rigs for the format and CLI tests (the stages use rigcal.synth)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rigcal import poses
+from rigcal.rig import DepthObservation, Intrinsics, Rig, Sensor
+
+
+def small_rig(n: int = 3, width: int = 32, height: int = 24, seed: int = 0):
+    """A rig of ``n`` cameras with random rigid poses and random depth (1..5 m, some holes)."""
+    rng = np.random.default_rng(seed)
+    sensors, world_from_camera, observations, raw = {}, {}, {}, {}
+    for i in range(n):
+        name = f"cam{i}"
+        sensors[name] = Sensor(name, Intrinsics(50.0 + i, 51.0, width / 2 - 0.5, height / 2 - 0.5, width, height), model="test")
+        world_from_camera[name] = poses.make_pose(poses.so3_exp(rng.normal(0, 0.5, 3)), rng.normal(0, 2, 3))
+        frames = rng.uniform(1.0, 5.0, (5, height, width)).astype(np.float32)
+        frames[rng.random(frames.shape) < 0.1] = np.nan
+        conf = rng.uniform(1, 100, frames.shape).astype(np.float32)
+        depth = np.nanmedian(frames, axis=0).astype(np.float32)
+        observations[name] = DepthObservation(depth, np.median(conf, axis=0).astype(np.float32), 5)
+        raw[name] = {"depth_map": frames, "confidence_map": conf, "timestamp_ns": np.arange(5, dtype=np.int64) * 66_000_000 + i}
+    return Rig(sensors, world_from_camera, "cam0"), observations, raw
+
+
+@pytest.fixture
+def rig_files(tmp_path):
+    """A small HDF5 depth file and the objects it was written from."""
+    from rigcal.io.hdf5 import write_depth_file
+
+    rig, observations, raw = small_rig()
+    path = write_depth_file(tmp_path / "rig.h5", rig, observations, raw)
+    return path, rig, observations, raw
+
+
+@pytest.fixture
+def make_rig():
+    """The :func:`small_rig` factory, for tests that need variants."""
+    return small_rig

@@ -1,0 +1,121 @@
+"""The HDF5 depth file: round trips, units, pooling, and one-line errors for bad files."""
+
+import h5py
+import numpy as np
+import pytest
+
+from rigcal.errors import InputError
+from rigcal.io.hdf5 import read_depth_file, write_depth_file
+from rigcal.pooling import pool_median
+
+
+
+def test_round_trip(rig_files):
+    path, rig, observations, raw = rig_files
+    ds = read_depth_file(path)
+    assert ds.rig.names == rig.names and ds.rig.reference == "cam0"
+    for name in rig.names:
+        assert ds.rig.sensors[name].intrinsics == rig.sensors[name].intrinsics
+        np.testing.assert_allclose(ds.rig.world_from_camera[name], rig.world_from_camera[name], atol=1e-12)
+        np.testing.assert_array_equal(ds.observations[name].depth, observations[name].depth)
+        np.testing.assert_array_equal(ds.observations[name].confidence, observations[name].confidence)
+        assert ds.observations[name].frame_count == 5
+        np.testing.assert_array_equal(ds.observations[name].timestamps_ns, raw[name]["timestamp_ns"])
+        assert ds.has_initial_pose[name]
+
+
+def test_millimetres_are_read_as_metres(tmp_path, make_rig):
+    rig, observations, _ = make_rig(1)
+    path = write_depth_file(tmp_path / "mm.h5", rig, observations, depth_units="millimeters")
+    with h5py.File(path) as f:
+        stored = f["cameras/cam0/pooled_depth"][()]
+        assert f["cameras/cam0"].attrs["depth_units"] == "millimeters"
+    assert np.nanmax(stored) > 900  # really stored in millimetres
+    depth = read_depth_file(path).observations["cam0"].depth
+    np.testing.assert_allclose(depth, observations["cam0"].depth, rtol=1e-6)
+
+
+def test_pooling_when_pooled_depth_is_missing(tmp_path, make_rig):
+    rig, observations, raw = make_rig(2)
+    path = write_depth_file(tmp_path / "raw.h5", rig, observations, raw, write_pooled=False)
+    ds = read_depth_file(path)
+    for name in rig.names:
+        expected = np.nanmedian(raw[name]["depth_map"], axis=0)
+        np.testing.assert_allclose(ds.observations[name].depth, expected, rtol=1e-6)
+        assert ds.observations[name].confidence is not None
+
+
+def test_pool_median_matches_nanmedian_with_all_invalid_kinds():
+    rng = np.random.default_rng(3)
+    frames = rng.uniform(0.5, 4, (7, 20, 30)).astype(np.float32)
+    frames[rng.random(frames.shape) < 0.2] = 0.0
+    frames[rng.random(frames.shape) < 0.1] = np.nan
+    frames[rng.random(frames.shape) < 0.05] = np.inf
+    frames[:, 0, 0] = 0  # no valid sample at all
+    clean = np.where(np.isfinite(frames) & (frames > 0), frames, np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            expected = np.nanmedian(clean, axis=0)
+    np.testing.assert_allclose(pool_median(frames), expected, rtol=1e-6, equal_nan=True)
+
+
+def test_missing_confidence_is_fine(tmp_path, make_rig):
+    rig, observations, _ = make_rig(1)
+    observations["cam0"].confidence = None
+    ds = read_depth_file(write_depth_file(tmp_path / "noconf.h5", rig, observations))
+    assert ds.observations["cam0"].confidence is None
+
+
+def test_missing_pose_is_reported_as_absent(tmp_path, make_rig):
+    rig, observations, _ = make_rig(1)
+    ds = read_depth_file(write_depth_file(tmp_path / "nopose.h5", rig, observations, write_poses=False))
+    assert ds.has_initial_pose == {"cam0": False}
+
+
+def _corrupt(path, edit):
+    with h5py.File(path, "r+") as f:
+        edit(f)
+
+
+@pytest.mark.parametrize(
+    "edit, camera, field",
+    [
+        (lambda f: f["cameras/cam1"].__delitem__("intrinsics"), "cam1", "intrinsics"),
+        (lambda f: (f["cameras/cam1"].__delitem__("intrinsics"), f["cameras/cam1"].create_dataset("intrinsics", data=np.eye(2))), "cam1", "intrinsics"),
+        (lambda f: f["cameras/cam2/intrinsics"].__setitem__((0, 0), np.nan), "cam2", "intrinsics"),
+        (lambda f: f["cameras/cam0/intrinsics"].__setitem__((1, 1), -3.0), "cam0", "intrinsics"),
+        (lambda f: f["cameras/cam1"].attrs.__setitem__("depth_units", "furlongs"), "cam1", "depth_units"),
+        (lambda f: f["cameras/cam0"].attrs.__delitem__("width"), "cam0", "width"),
+        (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].create_dataset("pooled_depth", data=np.ones((3, 3)))), "cam2", "pooled_depth"),
+        (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].__delitem__("raw_frames")), "cam2", "pooled_depth"),
+        (lambda f: f["cameras/cam1/world_from_camera"].__setitem__((0, 0), 3.0), "cam1", "world_from_camera"),
+        (lambda f: f["cameras/cam0/pooled_depth"].__setitem__(Ellipsis, 0.0), "cam0", "pooled_depth"),
+    ],
+)
+def test_bad_files_name_file_camera_and_field(rig_files, edit, camera, field):
+    path = rig_files[0]
+    _corrupt(path, edit)
+    with pytest.raises(InputError) as info:
+        read_depth_file(path)
+    message = str(info.value)
+    assert str(path) in message and f"camera '{camera}'" in message and field in message
+    assert "\n" not in message
+
+
+def test_not_hdf5_and_missing(tmp_path):
+    junk = tmp_path / "junk.h5"
+    junk.write_text("hello")
+    with pytest.raises(InputError, match="junk.h5"):
+        read_depth_file(junk)
+    with pytest.raises(InputError, match="no such file"):
+        read_depth_file(tmp_path / "absent.h5")
+
+
+def test_reader_never_modifies_the_input(rig_files):
+    path = rig_files[0]
+    before = path.read_bytes()
+    read_depth_file(path)
+    assert path.read_bytes() == before

@@ -1,0 +1,151 @@
+"""calibration.json, rig_config.json and COLMAP write-back: round trips through pycolmap."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+
+from rigcal import poses
+from rigcal.errors import InputError
+from rigcal.io.calibration import read_calibration, write_calibration
+from rigcal.io.colmap import pose_of_rigid3d, rig_config, update_colmap_model, write_rig_config
+from rigcal.pipeline import RefineResult
+from rigcal.rig import Dataset
+from rigcal.stages import StageReport, Warning_
+
+
+def _result(rig, observations):
+    moved = rig.with_poses({"cam1": poses.se3_exp([0.01, 0.02, 0, 0.03, 0, -0.01]) @ rig.world_from_camera["cam1"]})
+    return RefineResult(
+        source=Path("rig.h5"),
+        initial_rig=rig,
+        rig=moved,
+        reports=[StageReport("ground", summary={"floor": 0.0}, cameras={"cam0": {"tilt_deg": 0.1}}, edges=[{"source": "cam0", "target": "cam1", "accepted": True}])],
+        warnings=[Warning_("ground", "camera cam2 saw little floor", ("cam2",))],
+        uncertainty={"cam1": {"rotation_deg": [0.01, 0.02, 0.03], "translation_mm": [1.0, 2.0, 3.0]}},
+        flags={"cam2": ["no_floor"]},
+        dataset=Dataset(rig, observations, Path("rig.h5")),
+    )
+
+
+def test_calibration_json_round_trip(tmp_path, make_rig):
+    rig, observations, _ = make_rig()
+    result = _result(rig, observations)
+    path = write_calibration(tmp_path / "calibration.json", result)
+    doc = json.loads(path.read_text())
+    assert doc["format"] == "rigcal.calibration" and doc["version"] == 1 and doc["reference"] == "cam0"
+    assert doc["world"]["up"] == "+Y"
+    assert doc["sensors"]["cam1"]["uncertainty"]["translation_mm"] == [1.0, 2.0, 3.0]
+    assert doc["sensors"]["cam2"]["flags"] == ["no_floor"]
+    assert doc["edges"][0]["target"] == "cam1" and doc["warnings"][0]["cameras"] == ["cam2"]
+    back = read_calibration(path)
+    assert back.reference == "cam0"
+    for name in rig.names:
+        np.testing.assert_allclose(back.world_from_sensor[name], result.rig.world_from_camera[name], atol=1e-11)
+
+
+def test_calibration_json_matches_its_schema(tmp_path, make_rig):
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads((Path(__file__).parents[1] / "data_schemas" / "calibration.schema.json").read_text())
+    rig, observations, _ = make_rig()
+    doc = json.loads(write_calibration(tmp_path / "c.json", _result(rig, observations)).read_text())
+    jsonschema.validate(doc, schema)
+    minimal = {"format": "rigcal.calibration", "version": 1, "reference": "a", "sensors": {"a": {"world_from_sensor": np.eye(4).tolist()}}}
+    jsonschema.validate(minimal, schema)
+
+
+def test_minimal_calibration_form(tmp_path):
+    pose = poses.se3_exp([0.1, 0.2, 0.3, 1, 2, 3])
+    path = tmp_path / "min.json"
+    path.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": pose.tolist()}}}))
+    cal = read_calibration(path)
+    assert cal.reference == "a"
+    np.testing.assert_allclose(cal.world_from_sensor["a"], pose, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "doc, field",
+    [
+        ({"format": "other", "version": 1, "sensors": {}}, "format"),
+        ({"format": "rigcal.calibration", "version": 7, "sensors": {"a": {}}}, "version"),
+        ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": [[1, 0], [0, 1]]}}}, "world_from_sensor"),
+        ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": (2 * np.eye(4)).tolist()}}}, "world_from_sensor"),
+        ({"format": "rigcal.calibration", "version": 1, "reference": "zz", "sensors": {"a": {"world_from_sensor": np.eye(4).tolist()}}}, "reference"),
+    ],
+)
+def test_bad_calibration_files(tmp_path, doc, field):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=field):
+        read_calibration(path)
+
+
+def test_rig_config_loads_in_pycolmap_with_the_right_poses(tmp_path, make_rig):
+    rig, _, _ = make_rig(4)
+    rig = rig.with_reference("cam2")
+    path = write_rig_config(tmp_path / "rig_config.json", rig)
+    configs = pycolmap.read_rig_config(str(path))
+    assert len(configs) == 1
+    cams = {c.image_prefix: c for c in configs[0].cameras}
+    assert set(cams) == {f"{n}/" for n in rig.names}
+    assert cams["cam2/"].ref_sensor and cams["cam2/"].cam_from_rig is None
+    for name in ("cam0", "cam1", "cam3"):
+        assert not cams[f"{name}/"].ref_sensor
+        np.testing.assert_allclose(pose_of_rigid3d(cams[f"{name}/"].cam_from_rig), rig.cam_from_rig(name), atol=1e-9)
+    # The file writes [w, x, y, z]: check one entry by hand.
+    entry = next(c for c in rig_config(rig)[0]["cameras"] if c["image_prefix"] == "cam1/")
+    np.testing.assert_allclose(poses.matrix_from_quat_wxyz(entry["cam_from_rig_rotation"]), rig.cam_from_rig("cam1")[:3, :3], atol=1e-9)
+
+
+def _colmap_model(directory: Path, names: list[str], text: bool = False) -> Path:
+    """A tiny COLMAP model: one rig (first camera the reference), one frame, one image per camera."""
+    rec = pycolmap.Reconstruction()
+    rig = pycolmap.Rig(rig_id=1)
+    frame = pycolmap.Frame()
+    frame.frame_id, frame.rig_id = 1, 1
+    for cid, name in enumerate(names, start=1):
+        rec.add_camera(pycolmap.Camera(model="PINHOLE", width=64, height=48, params=[50, 50, 32, 24], camera_id=cid))
+        sensor = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid)
+        if cid == 1:
+            rig.add_ref_sensor(sensor)
+        else:
+            rig.add_sensor(sensor, pycolmap.Rigid3d())
+        frame.add_data_id(pycolmap.data_t(sensor, cid))
+    rec.add_rig(rig)
+    frame.rig_from_world = pycolmap.Rigid3d()
+    rec.add_frame(frame)
+    for cid, name in enumerate(names, start=1):
+        image = pycolmap.Image(name=f"{name}/000001.png", camera_id=cid, image_id=cid)
+        image.frame_id = 1
+        rec.add_image(image)
+    directory.mkdir(parents=True)
+    (rec.write_text if text else rec.write)(str(directory))
+    return directory
+
+
+@pytest.mark.parametrize("text", [False, True])
+def test_colmap_model_write_back_with_backup(tmp_path, make_rig, text):
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names, text=text)
+    originals = {p.name: p.read_bytes() for p in model.iterdir()}
+    summary = update_colmap_model(model, rig)
+    backup = Path(summary["backup"])
+    assert {p.name: p.read_bytes() for p in backup.iterdir()} == originals
+    rec = pycolmap.Reconstruction(str(model))
+    for cid, name in enumerate(rig.names, start=1):
+        if cid == 1:
+            continue
+        got = pose_of_rigid3d(rec.rig(1).sensor_from_rig(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid)))
+        np.testing.assert_allclose(got, rig.cam_from_rig(name), atol=1e-9)
+        # cam_from_world = sensor_from_rig · rig_from_world, so images follow the new rig.
+        np.testing.assert_allclose(pose_of_rigid3d(rec.image(cid).cam_from_world()), rig.cam_from_rig(name), atol=1e-9)
+    assert not any(p.name.startswith(".rigcal-") for p in model.iterdir())
+
+
+def test_colmap_model_without_matching_images(tmp_path, make_rig):
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", ["other0", "other1"])
+    with pytest.raises(InputError, match="prefix"):
+        update_colmap_model(model, rig)

@@ -1,0 +1,101 @@
+"""Property tests of the pose algebra: a_from_b naming, inverses, quaternions, exp/log."""
+
+import numpy as np
+import pycolmap
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rigcal import poses
+
+finite = st.floats(-5, 5, allow_nan=False, allow_infinity=False)
+vec3 = st.tuples(finite, finite, finite).map(np.array)
+rotvec = st.tuples(*(st.floats(-3.1, 3.1, allow_nan=False),) * 3).map(np.array).filter(lambda w: np.linalg.norm(w) < 3.1)
+
+
+@st.composite
+def rigid(draw):
+    return poses.make_pose(poses.so3_exp(draw(rotvec)), draw(vec3))
+
+
+@given(rigid())
+def test_inverse_composes_to_identity(a_from_b):
+    np.testing.assert_allclose(poses.invert(a_from_b) @ a_from_b, np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(a_from_b @ poses.invert(a_from_b), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(poses.invert(a_from_b), np.linalg.inv(a_from_b), atol=1e-9)
+
+
+@given(rigid(), rigid(), st.lists(vec3, min_size=1, max_size=5))
+def test_compose_maps_points_through_frames(a_from_b, b_from_c, pts):
+    p_c = np.array(pts)
+    direct = poses.transform_points(poses.compose(a_from_b, b_from_c), p_c)
+    stepwise = poses.transform_points(a_from_b, poses.transform_points(b_from_c, p_c))
+    np.testing.assert_allclose(direct, stepwise, atol=1e-9)
+
+
+@given(rigid())
+def test_results_are_rigid(pose):
+    assert poses.is_rigid(pose)
+    assert poses.is_rigid(poses.invert(pose))
+
+
+@given(rotvec)
+def test_so3_log_inverts_exp(w):
+    np.testing.assert_allclose(poses.so3_log(poses.so3_exp(w)), w, atol=1e-7)
+
+
+def test_so3_log_near_pi():
+    for axis in np.eye(3):
+        w = axis * (np.pi - 1e-6)
+        np.testing.assert_allclose(poses.so3_log(poses.so3_exp(w)), w, atol=1e-5)
+
+
+@given(st.tuples(*(finite,) * 6).map(np.array).filter(lambda x: np.linalg.norm(x[:3]) < 3.0))
+def test_se3_log_inverts_exp(xi):
+    np.testing.assert_allclose(poses.se3_log(poses.se3_exp(xi)), xi, atol=1e-7)
+
+
+@given(rigid())
+def test_quaternion_round_trips_and_orders(pose):
+    r = pose[:3, :3]
+    wxyz = poses.quat_wxyz_from_matrix(r)
+    assert wxyz[0] >= 0 and abs(np.linalg.norm(wxyz) - 1) < 1e-12
+    np.testing.assert_allclose(poses.matrix_from_quat_wxyz(wxyz), r, atol=1e-9)
+    xyzw = poses.quat_xyzw_from_matrix(r)
+    np.testing.assert_allclose(xyzw, np.r_[wxyz[1:], wxyz[0]])
+    # pycolmap's Rotation3d takes [x, y, z, w] and agrees on the matrix.
+    np.testing.assert_allclose(pycolmap.Rotation3d(xyzw).matrix(), r, atol=1e-9)
+
+
+@given(rigid())
+def test_pycolmap_rigid3d_matches_the_matrix(cam_from_rig):
+    from rigcal.io.colmap import pose_of_rigid3d, rigid3d
+
+    np.testing.assert_allclose(pose_of_rigid3d(rigid3d(cam_from_rig)), cam_from_rig, atol=1e-9)
+    np.testing.assert_allclose(pose_of_rigid3d(rigid3d(cam_from_rig).inverse()), poses.invert(cam_from_rig), atol=1e-9)
+
+
+@given(rigid(), rigid(), rigid())
+def test_cam_from_rig_is_colmap_convention(world_from_cam, world_from_ref, rig_from_world_pose):
+    # cam_from_world = cam_from_rig · rig_from_world with the rig frame = the reference camera.
+    cam_from_rig = poses.cam_from_rig(world_from_cam, world_from_ref)
+    np.testing.assert_allclose(
+        cam_from_rig @ poses.invert(world_from_ref), poses.invert(world_from_cam), atol=1e-9
+    )
+    np.testing.assert_allclose(poses.cam_from_rig(world_from_ref, world_from_ref), np.eye(4), atol=1e-12)
+
+
+@given(rotvec, st.floats(1e-7, 1.0))
+def test_tilt_measures_only_gravity(w, small):
+    pose = poses.make_pose(poses.so3_exp(w), [0, 0, 0])
+    yawed = poses.make_pose(poses.so3_exp([0.0, 0.7, 0.0]), [0, 0, 0]) @ pose
+    assert poses.tilt_deg(yawed, pose) < 1e-6  # yaw about world +Y does not change gravity
+    tilted = poses.make_pose(poses.so3_exp([small, 0.0, 0.0]), [0, 0, 0]) @ pose
+    assert abs(poses.tilt_deg(tilted, pose) - np.degrees(small)) < 1e-6
+
+
+@settings(max_examples=50)
+@given(st.tuples(*(st.floats(-1, 1),) * 9).map(lambda v: np.array(v).reshape(3, 3)).filter(lambda m: abs(np.linalg.det(m)) > 1e-2))
+def test_nearest_rotation_is_a_rotation(m):
+    r = poses.nearest_rotation(m)
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
+    assert abs(np.linalg.det(r) - 1) < 1e-9
