@@ -241,11 +241,13 @@ def demo(
 @app.command()
 def stages() -> None:
     """List the installed calibration stages (entry-point group rigcal.stages)."""
-    from .stages import available_stages
+    from .stages import available_stages, broken_stages
 
     for name, cls in available_stages().items():
         requires = ", ".join(getattr(cls, "requires", ())) or "–"
         out.print(f"[bold]{name}[/bold] (after: {requires}) — {cls.summary}  [dim]{cls.__module__}[/dim]")
+    for name, why in broken_stages().items():
+        out.print(f"[red]{name}[/red] could not be loaded: {why}")
 
 
 @app.command()
@@ -257,7 +259,7 @@ def version() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turning rigcal's errors into one line and an exit status."""
     try:
-        app(args=argv, standalone_mode=False)
+        app(args=argv, prog_name="rigcal", standalone_mode=False)
     except (InputError, CalibrationError) as exc:
         console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
         return exc.exit_code

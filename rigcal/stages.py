@@ -103,12 +103,29 @@ class Stage(Protocol):
 
 
 def available_stages() -> dict[str, type]:
-    """Every stage installed in this environment, by name."""
+    """Every stage installed in this environment that loads, by name.
+
+    A plugin that fails to import is left out (see :func:`broken_stages`)
+    rather than taking every other stage down with it.
+    """
     stages: dict[str, type] = {}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        cls = ep.load()
+        try:
+            cls = ep.load()
+        except Exception as exc:  # a third party's import error must not break rigcal
+            _BROKEN[ep.name] = f"{ep.value}: {exc.__class__.__name__}: {exc}"
+            continue
         stages[getattr(cls, "name", ep.name)] = cls
     return stages
+
+
+_BROKEN: dict[str, str] = {}
+
+
+def broken_stages() -> dict[str, str]:
+    """Entry points of the ``rigcal.stages`` group that could not be loaded, with why."""
+    available_stages()
+    return dict(_BROKEN)
 
 
 def stage_chain(target: str, stages: dict[str, type] | None = None) -> list[str]:

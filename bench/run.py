@@ -1,0 +1,246 @@
+"""``make bench``: rigcal against truth and against Open3D's multiway recipe, on the same data.
+
+    python bench/run.py [--quick] [--realdata ../shared/realdata] [--out docs/BENCHMARKS.md]
+
+Every measured run is a whole process (``rigcal refine`` on the command line,
+or ``bench/recipe_cli.py``), timed from start to exit with its peak resident
+memory. Errors are against the scene's truth (synthetic) or the data set's
+own poses (real frames). Writes docs/BENCHMARKS.md and bench/out/results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from rigcal.evaluate import camera_errors  # noqa: E402
+from rigcal.io.calibration import read_calibration  # noqa: E402
+from rigcal.io.hdf5 import read_depth_file  # noqa: E402
+from rigcal.rig import Rig  # noqa: E402
+
+RIGCAL = [sys.executable, "-m", "rigcal.cli"]
+
+
+@dataclass
+class Case:
+    name: str
+    scene: str = "furnished"
+    noise: str = "realistic"
+    init_rotation: float = 1.0
+    init_translation: float = 0.025
+    method: str = "point_to_plane"
+    cameras: int | None = None
+    width: int = 1280
+    height: int = 720
+    frames: int = 10
+    from_truth: bool = False
+    recipe: bool = False
+    real: str | None = None  # name of a real data set
+    group: str = "accuracy"
+    results: dict = field(default_factory=dict)
+
+
+def accuracy_cases(quick: bool) -> list[Case]:
+    cases = [
+        Case("furnished, realistic, 1°/2.5 cm", from_truth=True, recipe=True),
+        Case("furnished, realistic, 1°/2.5 cm, GICP", method="gicp"),
+        Case("furnished, realistic, 3°/10 cm", init_rotation=3.0, init_translation=0.10, recipe=True),
+        Case("noise-free, 1°/2.5 cm", scene="noise-free", noise="none", from_truth=True),
+        Case("bare room, realistic, 1°/2.5 cm", scene="bare", from_truth=True, recipe=True),
+        Case("corridor (6 cameras), realistic, 1°/2.5 cm", scene="corridor", from_truth=True, recipe=True),
+    ]
+    if not quick:
+        cases += [
+            Case("furnished, strong noise, 1°/2.5 cm", noise="strong", from_truth=True),
+            Case("furnished, strong noise, 3°/10 cm", noise="strong", init_rotation=3.0, init_translation=0.10),
+            Case("bare room, realistic, 3°/10 cm", scene="bare", init_rotation=3.0, init_translation=0.10),
+            Case("bare room, realistic, GICP", scene="bare", method="gicp"),
+            Case("corridor, realistic, 3°/10 cm", scene="corridor", init_rotation=3.0, init_translation=0.10),
+            Case("corridor, realistic, GICP", scene="corridor", method="gicp"),
+            Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
+        ]
+    return cases
+
+
+def real_cases() -> list[Case]:
+    return [Case(f"real: {n}", real=n, recipe=True, from_truth=True, width=640, height=480) for n in ("sun3d_studyroom", "nyu_diningroom")]
+
+
+def scaling_cases(quick: bool) -> list[Case]:
+    counts = (2, 4, 8) if quick else (2, 4, 6, 8, 12)
+    sizes = ((640, 360), (1280, 720)) if quick else ((672, 376), (1280, 720), (1920, 1080))
+    cases = [Case(f"{n} cameras, HD720", cameras=n, frames=2, group="scaling") for n in counts]
+    cases += [Case(f"4 cameras, {w}×{h}", width=w, height=h, frames=2, group="scaling") for w, h in sizes if (w, h) != (1280, 720)]
+    return cases
+
+
+def measured(cmd: list[str]) -> dict:
+    line = subprocess.run([sys.executable, str(HERE / "measure.py"), "--", *cmd], capture_output=True, text=True, check=True).stdout
+    return json.loads(line.strip().splitlines()[-1])
+
+
+def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
+    sensors = read_depth_file(depth).rig.sensors
+    truth_cal = read_calibration(truth)
+    est = read_calibration(calibration)
+    truth_rig = Rig(sensors, truth_cal.world_from_sensor, truth_cal.reference)
+    errs = camera_errors(Rig(sensors, est.world_from_sensor, truth_cal.reference), truth_rig)
+    others = [e for n, e in errs.items() if n != truth_cal.reference] or list(errs.values())
+    return {
+        "rotation_deg": max(e.rotation_deg for e in others),
+        "translation_mm": max(e.translation_mm for e in others),
+        "gravity_deg": max(e.gravity_deg for e in errs.values()),
+        "height_mm": max(e.height_mm for e in errs.values()),
+    }
+
+
+def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]:
+    workdir.mkdir(parents=True, exist_ok=True)
+    if case.real:
+        import realdata as rd
+
+        return rd.build(realdata, case.real, workdir)
+    cmd = RIGCAL + ["synth", str(workdir), "--scene", case.scene, "--noise", case.noise, "--seed", "1",
+                    "--frames", str(case.frames), "--width", str(case.width), "--height", str(case.height),
+                    "--init-rotation", str(case.init_rotation), "--init-translation", str(case.init_translation)]
+    if case.cameras:
+        cmd += ["--cameras", str(case.cameras)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    return {"depth": workdir / "scene.h5", "truth": workdir / "truth.json"}
+
+
+def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
+    files = prepare(case, workdir, realdata)
+    base = RIGCAL + ["refine", str(files["depth"]), "--icp-method", case.method, "-q"]
+    run = measured(base + ["-o", str(workdir / "rigcal")])
+    if run["returncode"] != 0:
+        case.results["rigcal"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
+        return
+    case.results["rigcal"] = {**errors_of(workdir / "rigcal" / "calibration.json", files["truth"], files["depth"]), "wall_s": run["wall_s"], "peak_mb": run["peak_mb"]}
+    if case.from_truth:
+        run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
+        if run["returncode"] == 0:
+            case.results["from_truth"] = errors_of(workdir / "from_truth" / "calibration.json", files["truth"], files["depth"])
+    if case.recipe:
+        out = workdir / "recipe.json"
+        run = measured([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)])
+        if run["returncode"] == 0:
+            case.results["recipe"] = {**errors_of(out, files["truth"], files["depth"]), "wall_s": run["wall_s"], "peak_mb": run["peak_mb"]}
+        else:
+            case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    import open3d
+    import pycolmap
+
+    return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}")
+
+
+def _f(value, digits=3):
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def render(cases: list[Case], quick: bool) -> str:
+    import datetime
+
+    lines = [
+        "# Benchmarks",
+        "",
+        f"Measured by `make bench` ({'quick' if quick else 'full'} run) on {datetime.date.today().isoformat()}.",
+        "",
+        f"**Machine:** {machine()}.",
+        "",
+        "Every time is the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
+        "recipe script), imports and file reading included; memory is that process's peak resident set.",
+        "Errors are the worst camera: rotation and translation relative to the reference camera, gravity (tilt of the",
+        "camera's up vector) and height against the truth. *From truth* is rigcal started at the true poses (the floor",
+        "of what the data allows); the *Open3D recipe* is the multiway-registration tutorial applied to the same",
+        "near-floor band after rigcal's ground stage (`bench/o3d_recipe.py`).",
+        "",
+        "## Accuracy and speed against the Open3D recipe",
+        "",
+        "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | error ratio (trans) | speed ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in cases:
+        if c.group != "accuracy":
+            continue
+        r, t, o = c.results.get("rigcal", {}), c.results.get("from_truth"), c.results.get("recipe")
+        if "failed" in r:
+            lines.append(f"| {c.name} | failed: {' '.join(r['failed'])} |" + " |" * 11)
+            continue
+        truth_cell = f"{_f(t['rotation_deg'])} / {_f(t['translation_mm'], 1)}" if t else "–"
+        if o and "failed" not in o:
+            recipe_cell = f"{_f(o['rotation_deg'])} / {_f(o['translation_mm'], 1)}"
+            ratio = f"{o['translation_mm'] / max(r['translation_mm'], 1e-3):.0f}×"
+            speed = f"{o['wall_s'] / r['wall_s']:.1f}×"
+            recipe_time = _f(o["wall_s"], 1)
+        else:
+            recipe_cell = "failed" if o else "–"
+            ratio = speed = recipe_time = "–"
+        lines.append(
+            f"| {c.name} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} | {_f(r['gravity_deg'])} | {_f(r['height_mm'], 1)} | "
+            f"{_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {recipe_cell} | {recipe_time} | {ratio} | {speed} |"
+        )
+    lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|"]
+    for c in cases:
+        if c.group == "scaling":
+            r = c.results.get("rigcal", {})
+            if "failed" in r:
+                lines.append(f"| {c.name} | failed | | | |")
+            else:
+                lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="fewer cases (a few minutes)")
+    ap.add_argument("--realdata", type=Path, default=ROOT.parent / "shared" / "realdata", help="folder of real recordings (skipped if absent)")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS.md")
+    ap.add_argument("--work", type=Path, default=HERE / "out")
+    args = ap.parse_args()
+
+    cases = accuracy_cases(args.quick)
+    if args.realdata.is_dir():
+        cases += real_cases()
+    else:
+        print(f"real data not found at {args.realdata}: skipping the real-data cases")
+    cases += scaling_cases(args.quick)
+    for i, case in enumerate(cases):
+        print(f"[{i + 1}/{len(cases)}] {case.name} …", flush=True)
+        run_case(case, args.work / f"case{i:02d}", args.realdata if case.real else None)
+        print("    ", json.dumps(case.results), flush=True)
+    args.work.mkdir(parents=True, exist_ok=True)
+    (args.work / "results.json").write_text(json.dumps([{"name": c.name, "group": c.group, **c.results} for c in cases], indent=2))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(render(cases, args.quick))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

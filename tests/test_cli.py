@@ -1,0 +1,90 @@
+"""The command line: one-line errors with exit status 2, never a traceback; inspect."""
+
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from rigcal.cli import main
+
+
+def run(args, capsys):
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_inspect_lists_every_camera(rig_files, capsys):
+    path, rig, observations, _ = rig_files
+    code, out, err = run(["inspect", path], capsys)
+    assert code == 0, err
+    for name in rig.names:
+        assert name in out
+    assert "32×24" in out and "yes" in out
+    valid = 100 * observations["cam0"].valid.mean()
+    assert f"{valid:.1f} %" in out
+
+
+def _bad_intrinsics(path):
+    with h5py.File(path, "r+") as f:
+        f["cameras/cam1/intrinsics"][0, 0] = np.nan
+
+
+def _unknown_units(path):
+    with h5py.File(path, "r+") as f:
+        f["cameras/cam2"].attrs["depth_units"] = "inches"
+
+
+def _no_pose(path):
+    with h5py.File(path, "r+") as f:
+        del f["cameras/cam1/world_from_camera"]
+
+
+@pytest.mark.parametrize(
+    "corrupt, args, expected",
+    [
+        (None, ["refine", "{dir}/absent.h5"], ["absent.h5", "no such file"]),
+        ("junk", ["refine", "{path}"], ["rig.h5", "HDF5"]),
+        (_bad_intrinsics, ["refine", "{path}"], ["rig.h5", "camera 'cam1'", "intrinsics"]),
+        (_unknown_units, ["inspect", "{path}"], ["rig.h5", "camera 'cam2'", "depth_units"]),
+        (_no_pose, ["refine", "{path}", "--stage", "ground"], ["rig.h5", "camera 'cam1'", "world_from_camera"]),
+        (None, ["refine", "{path}", "--reference", "nosuchcam"], ["rig.h5", "nosuchcam"]),
+        (None, ["refine", "{path}", "--stage", "nosuchstage"], ["nosuchstage"]),
+        (None, ["refine", "{path}", "--init", "{dir}/absent.json"], ["absent.json"]),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(rig_files, tmp_path, capsys, corrupt, args, expected):
+    path = rig_files[0]
+    if corrupt == "junk":
+        path.write_bytes(b"not an hdf5 file")
+    elif corrupt is not None:
+        corrupt(path)
+    before = path.read_bytes()
+    outdir = tmp_path / "out"
+    argv = [a.format(path=path, dir=tmp_path) for a in args] + ["-o", str(outdir)] * (args[0] == "refine")
+    code, out, err = run(argv, capsys)
+    assert code == 2
+    lines = [l for l in err.strip().splitlines() if l.strip()]
+    assert len(lines) == 1, err
+    for word in expected:
+        assert word in lines[0]
+    assert "Traceback" not in err + out
+    assert path.read_bytes() == before  # inputs are never modified
+    assert not (outdir / "calibration.json").exists()  # nothing that looks like a result
+
+
+def test_no_traceback_in_a_real_process(tmp_path):
+    junk = tmp_path / "x.h5"
+    junk.write_text("nope")
+    proc = subprocess.run([sys.executable, "-m", "rigcal.cli", "inspect", str(junk)], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "x.h5" in proc.stderr
+
+
+def test_help_explains_the_commands(capsys):
+    code, out, _ = run(["--help"], capsys)
+    assert code == 0
+    for command in ("refine", "validate", "synth", "inspect", "demo"):
+        assert command in out

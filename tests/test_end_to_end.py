@@ -1,0 +1,62 @@
+"""synth → refine → outputs, through the command line, as a user runs it."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+
+from rigcal.cli import main
+from rigcal.evaluate import camera_errors
+from rigcal.io.calibration import read_calibration
+from rigcal.io.hdf5 import read_depth_file
+from rigcal.rig import Rig
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("scene")
+    assert main(["synth", str(out), "--scene", "furnished", "--width", "640", "--height", "360", "--frames", "3", "--seed", "4"]) == 0
+    return out
+
+
+def _errors(out, scene_dir):
+    sensors = read_depth_file(scene_dir / "scene.h5").rig.sensors
+    truth = read_calibration(scene_dir / "truth.json")
+    est = read_calibration(out / "calibration.json")
+    return camera_errors(Rig(sensors, est.world_from_sensor, truth.reference), Rig(sensors, truth.world_from_sensor, truth.reference))
+
+
+@pytest.mark.parametrize("stage", ["ground", "icp"])
+def test_refine_writes_every_output(scene_dir, tmp_path, capsys, stage):
+    before = (scene_dir / "scene.h5").read_bytes()
+    out = tmp_path / "out"
+    code = main(["refine", str(scene_dir / "scene.h5"), "--stage", stage, "-o", str(out), "--truth", str(scene_dir / "truth.json")])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert (scene_dir / "scene.h5").read_bytes() == before
+    doc = json.loads((out / "calibration.json").read_text())
+    assert [s["name"] for s in doc["stages"]] == (["ground"] if stage == "ground" else ["ground", "icp"])
+    assert set(doc["sensors"]) == {"cam0", "cam1", "cam2", "cam3"}
+    rigs = pycolmap.read_rig_config(str(out / "rig_config.json"))
+    assert sum(c.ref_sensor for c in rigs[0].cameras) == 1
+    html = (out / "report.html").read_text()
+    assert "cam3" in html and "<svg" in html and "rigcal calibration report" in html
+    assert "refined error against truth" in printed
+    errors = _errors(out, scene_dir)
+    assert max(e.gravity_deg for e in errors.values()) < 0.1
+    assert max(e.height_mm for e in errors.values()) < 5
+    if stage == "icp":
+        assert max(e.rotation_deg for e in errors.values()) < 0.2
+        assert max(e.translation_mm for e in errors.values()) < 15
+
+
+def test_reference_option_changes_the_rig_frame(scene_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["refine", str(scene_dir / "scene.h5"), "--stage", "ground", "--reference", "cam2", "-o", str(out), "-q"]) == 0
+    rigs = pycolmap.read_rig_config(str(out / "rig_config.json"))
+    ref = [c.image_prefix for c in rigs[0].cameras if c.ref_sensor]
+    assert ref == ["cam2/"]
+    doc = json.loads((out / "calibration.json").read_text())
+    assert doc["reference"] == "cam2"
+    np.testing.assert_allclose(np.array(doc["sensors"]["cam2"]["cam_from_rig"]), np.eye(4), atol=1e-12)

@@ -1,0 +1,110 @@
+"""The stage registry: entry points, requirement chains, a third-party stage run by refine()."""
+
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rigcal
+from rigcal import poses
+from rigcal.errors import InputError
+from rigcal.rig import Dataset
+from rigcal.stages import available_stages, broken_stages, stage_chain
+
+
+class _S:
+    def __init__(self, name, requires=()):
+        self.name, self.requires = name, requires
+
+
+def test_chain_runs_requirements_first_once():
+    stages = {"a": _S("a"), "b": _S("b", ("a",)), "c": _S("c", ("a", "b"))}
+    assert stage_chain("c", stages) == ["a", "b", "c"]
+    assert stage_chain("a", stages) == ["a"]
+    with pytest.raises(KeyError, match="unknown stage"):
+        stage_chain("zzz", stages)
+    with pytest.raises(ValueError, match="cycle"):
+        stage_chain("x", {"x": _S("x", ("y",)), "y": _S("y", ("x",))})
+
+
+def test_builtin_stages_are_entry_points():
+    stages = available_stages()
+    assert {"ground", "icp"} <= set(stages)
+    assert stage_chain("icp", stages) == ["ground", "icp"]
+    assert stages["ground"].__module__.startswith("rigcal_ground")
+
+
+@pytest.fixture
+def third_party(tmp_path, monkeypatch):
+    """Install a stage the way a user's package would: a distribution with an entry point."""
+    pkg = tmp_path / "site"
+    (pkg / "shift_stage").mkdir(parents=True)
+    (pkg / "shift_stage" / "__init__.py").write_text(textwrap.dedent('''
+        import numpy as np
+        from pydantic import BaseModel
+        from rigcal.stages import StageReport
+
+        class ShiftStage:
+            name = "shift"
+            requires = ()
+            summary = "moves every non-reference camera up by dy"
+
+            class Config(BaseModel):
+                dy: float = 0.5
+
+            def run(self, ctx, config):
+                for name in ctx.rig.names:
+                    if name != ctx.rig.reference:
+                        pose = ctx.rig.world_from_camera[name].copy()
+                        pose[1, 3] += config.dy
+                        ctx.set_pose(name, pose)
+                ctx.warn("shift", "moved everything", "cam1")
+                return StageReport("shift", summary={"dy": config.dy})
+
+        class Broken:
+            pass
+        raise_me = None
+    '''))
+    dist = pkg / "shift_stage-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: shift-stage\nVersion: 1.0\n")
+    (dist / "entry_points.txt").write_text("[rigcal.stages]\nshift = shift_stage:ShiftStage\nbroken = shift_stage_missing:Nothing\n")
+    monkeypatch.syspath_prepend(str(pkg))
+    yield
+    sys.modules.pop("shift_stage", None)
+
+
+def test_third_party_stage_runs_through_refine(third_party, make_rig):
+    rig, observations, _ = make_rig(3)
+    assert "shift" in available_stages()
+    assert "broken" in broken_stages()  # a broken plugin is reported, not fatal
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"shift": {"dy": 0.25}})
+    assert result.stages == ["shift"]
+    np.testing.assert_allclose(result.rig.world_from_camera["cam0"], rig.world_from_camera["cam0"])
+    assert result.rig.world_from_camera["cam1"][1, 3] == pytest.approx(rig.world_from_camera["cam1"][1, 3] + 0.25)
+    assert result.reports[0].config == {"dy": 0.25}
+    assert result.warnings[0].cameras == ("cam1",)
+
+
+def test_bad_stage_config_names_the_field(third_party, make_rig, tmp_path):
+    rig, observations, _ = make_rig(2)
+    with pytest.raises(InputError, match=r"shift\.dy"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"shift": {"dy": "up"}})
+    with pytest.raises(InputError, match="unknown stage"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"nosuch": {}})
+
+
+def test_init_file_overrides_poses_and_names_unknown_cameras(third_party, make_rig, tmp_path):
+    import json
+
+    rig, observations, _ = make_rig(2)
+    pose = poses.se3_exp([0, 0.3, 0, 1, 2, 3])
+    init = tmp_path / "init.json"
+    init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "sensors": {"cam1": {"world_from_sensor": pose.tolist()}}}))
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init, config={"shift": {"dy": 0.0}})
+    np.testing.assert_allclose(result.initial_rig.world_from_camera["cam1"], pose, atol=1e-12)
+    init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "sensors": {"zed9": {"world_from_sensor": pose.tolist()}}}))
+    with pytest.raises(InputError, match="zed9"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init)
