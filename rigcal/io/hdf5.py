@@ -210,10 +210,11 @@ def write_depth_file(
                 if raw:
                     r = g.create_group("raw_frames")
                     n, h, w = raw["depth_map"].shape
-                    opts = dict(chunks=(1, h, w), compression="gzip", compression_opts=1, shuffle=True)
-                    r.create_dataset("depth_map", data=to_file_units(raw["depth_map"]), **opts)
+                    # Uncompressed, one chunk per frame: noisy float maps do not compress
+                    # (gzip saved ~20 % at several times the write and read cost).
+                    r.create_dataset("depth_map", data=to_file_units(raw["depth_map"]), chunks=(1, h, w))
                     if "confidence_map" in raw:
-                        r.create_dataset("confidence_map", data=raw["confidence_map"].astype(np.float32), **opts)
+                        r.create_dataset("confidence_map", data=raw["confidence_map"].astype(np.float32), chunks=(1, h, w))
                     if "timestamp_ns" in raw:
                         r.create_dataset("timestamp_ns", data=np.asarray(raw["timestamp_ns"], dtype=np.int64))
     return Path(path)
