@@ -1,0 +1,84 @@
+"""Parameters of the ground stage, one small model per concern, each default written once."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, Field
+
+from rigcal.unproject import UnprojectConfig
+
+
+class PlaneSearchConfig(BaseModel):
+    """Finding the planes a camera sees: sequential RANSAC, then a weighted refit of each."""
+
+    fit_points: int = Field(
+        100_000, ge=1000, description="random subset of a camera's points that planes are searched and refitted on"
+    )
+    ransac_points: int = Field(5_000, ge=100, description="random points each RANSAC round samples from")
+    ransac_distance_m: float = Field(0.03, gt=0, description="RANSAC inlier distance to the plane")
+    ransac_iterations: int = Field(500, ge=10, description="RANSAC hypotheses per plane")
+    max_planes: int = Field(6, ge=1, description="planes extracted per camera, largest first")
+    min_fraction: float = Field(
+        0.02,
+        ge=0,
+        le=1,
+        description="a plane holds at least this fraction of the fitted points (the search stops at a smaller one)",
+    )
+    min_points: int = Field(1000, ge=3, description="a plane holds at least this many fitted points (ditto)")
+    normal_step: int = Field(
+        3, ge=1, description="local normals are taken from the neighbours this many grid cells away along u and v"
+    )
+    search_up_deg: float = Field(
+        45.0,
+        gt=0,
+        le=90,
+        description="planes are searched among points whose local normal is within this angle of the initial up",
+    )
+    max_normal_deg: float = Field(
+        40.0,
+        gt=0,
+        le=90,
+        description="a point joins a plane only if its local normal is within this angle of the plane's",
+    )
+    refit_iterations: int = Field(20, ge=1, description="iteratively reweighted least-squares rounds per plane")
+    gate_sigmas: float = Field(
+        5.0, gt=0, description="points within this many noise σ (or the RANSAC distance) of a plane are fitted to it"
+    )
+    tukey_c: float = Field(
+        4.685, gt=0, description="Tukey biweight cutoff, in robust residual scales (weights are Tukey · 1/σ²)"
+    )
+
+
+class FloorChoiceConfig(BaseModel):
+    """Which of a camera's (large) planes is the floor, and whether the cameras agree on it."""
+
+    max_tilt_deg: float = Field(
+        10.0, gt=0, lt=45, description="a floor's normal is within this angle of +Y in the initial world frame"
+    )
+    merge_distance_m: float = Field(
+        0.05, gt=0, description="horizontal planes of one camera closer than this in height are the same surface"
+    )
+    height_tolerance_m: float = Field(
+        0.10,
+        gt=0,
+        description="a camera's floor must lie within this height of the rig's consensus floor (initial world frame)",
+    )
+    min_support: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="the rig's floor is the lowest camera floor that at least this fraction of the cameras "
+        "see a plane at",
+    )
+
+
+class GroundConfig(BaseModel):
+    """Ground stage: level every camera on the floor (pitch, roll, height); yaw and XZ untouched."""
+
+    unproject: UnprojectConfig = Field(
+        default_factory=lambda: UnprojectConfig(stride=2),
+        description="depth → points (every 2nd pixel: HD720 gives ~200k points a camera, plenty for a plane and "
+        "for ICP); shared with later stages through the cache",
+    )
+    planes: PlaneSearchConfig = Field(default_factory=PlaneSearchConfig, description="plane search per camera")
+    floor: FloorChoiceConfig = Field(default_factory=FloorChoiceConfig, description="floor choice and consensus")
+    seed: int = Field(0, description="seed of the point subsets and of Open3D's RANSAC (results are reproducible)")

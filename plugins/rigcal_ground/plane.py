@@ -1,0 +1,200 @@
+"""Planes a camera sees: Open3D RANSAC, then a noise-weighted robust refit of each.
+
+A plane is ``n·p + d = 0`` in the camera frame with ``|n| = 1`` and ``n``
+pointing toward the camera (``d > 0`` is the camera's distance to it).
+
+Stereo noise is Gaussian in disparity, not in depth: depth ``z = f·b/disparity``
+has a skewed error (``σ_z ∝ z²`` and a positive tail) that a fit in depth
+turns into a range-dependent bias, i.e. a tilt. In inverse depth a plane is
+linear, ``1/z = q·(x/z, y/z, 1)`` with ``q = −n/d``, and the noise is symmetric
+with ``σ_{1/z} = σ_z/z²`` (``σ_z`` from :class:`CameraPoints`). So the refit is
+a weighted linear least squares in ``q`` with weights ``tukey(eᵢ/s)/σ_{1/z,i}²``,
+``eᵢ`` the normalised residual and ``s`` its robust (MAD) scale re-estimated
+every round: the cutoff adapts to the actual noise, wide for noisy depth and a
+hair's width for noise-free depth. Only points whose local normal faces like
+the plane take part, so the lowest centimetres of walls, furniture fronts and
+legs (within the noise of a distant floor, but facing sideways) do not pull
+the floor up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import open3d as o3d
+
+from .config import PlaneSearchConfig
+
+MIN_SCALE = 1e-4  # floor of the robust scale, in units of the modelled σ (noise-free depth)
+
+
+@dataclass(frozen=True)
+class Plane:
+    """``normal·p + offset = 0`` in the camera frame; ``normal`` points toward the camera."""
+
+    normal: np.ndarray  # (3,) unit
+    offset: float  # metres, > 0: the camera's distance to the plane
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of (N, 3) camera-frame points (positive on the camera's side)."""
+        return points @ self.normal + self.offset
+
+
+@dataclass(frozen=True)
+class PlanePoints:
+    """Camera-frame points with their depth noise and local normals (NaN = unknown)."""
+
+    points: np.ndarray  # (N, 3)
+    sigma: np.ndarray  # (N,) depth noise, metres
+    normals: np.ndarray  # (N, 3) unit, toward the camera
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def take(self, index: np.ndarray) -> "PlanePoints":
+        return PlanePoints(self.points[index], self.sigma[index], self.normals[index])
+
+
+@dataclass(frozen=True)
+class PlaneFit:
+    """How well a plane is determined by the points fitted to it."""
+
+    plane: Plane
+    inliers: int  # points with non-zero weight
+    points: int  # points the plane was searched among
+    rms_mm: float  # RMS distance of the inliers to the plane
+    normal_sigma_deg: float  # 1-σ uncertainty of the normal's direction (worst axis)
+    offset_sigma_mm: float  # 1-σ uncertainty of the camera's distance to the plane
+    scale: float  # robust residual scale in units of the modelled noise (≈ 1 if the model is right)
+
+    @property
+    def fraction(self) -> float:
+        return self.inliers / max(self.points, 1)
+
+
+def ransac_plane(points: np.ndarray, config: PlaneSearchConfig, seed: int) -> tuple[Plane, np.ndarray] | None:
+    """The plane with the most points within ``ransac_distance_m``, and its inlier indices."""
+    if len(points) < 3:
+        return None
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    o3d.utility.random.seed(seed)
+    model, inliers = cloud.segment_plane(config.ransac_distance_m, 3, config.ransac_iterations)
+    normal, offset = np.asarray(model[:3], dtype=float), float(model[3])
+    length = np.linalg.norm(normal)
+    if not np.isfinite(length) or length == 0 or abs(offset) / length < 1e-6:
+        return None  # degenerate, or a plane through the camera: not a surface it looks at
+    normal, offset = normal / length, offset / length
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return Plane(normal, offset), np.asarray(inliers, dtype=np.int64)
+
+
+def _normal_noise(points: np.ndarray, sigma: np.ndarray, offset: float) -> np.ndarray:
+    """Noise of the residual to a plane at distance ``offset``: ``σ_z·d/z``."""
+    return sigma * max(offset, 1e-6) / points[:, 2]
+
+
+def _gate(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig) -> np.ndarray:
+    """Points near enough to ``plane``, and facing like it, to be fitted to it."""
+    noise = _normal_noise(cloud.points, cloud.sigma, plane.offset)
+    reach = np.maximum(config.ransac_distance_m, config.gate_sigmas * noise)
+    with np.errstate(invalid="ignore"):
+        facing = cloud.normals @ plane.normal >= np.cos(np.radians(config.max_normal_deg))
+    return facing & (np.abs(plane.distance(cloud.points)) < reach)
+
+
+def refit_plane(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig) -> PlaneFit:
+    """Iteratively reweighted least squares in inverse depth (Tukey × 1/σ²), starting from ``plane``.
+
+    The iterates are snapped to a 1e-7 grid (0.1 µm, 6e-6°) until they stop
+    moving, and the result is one more step from there: the fit then does not
+    depend on which of two near-identical hypotheses RANSAC returned (Open3D's
+    parallel RANSAC is not bit-reproducible on several threads, even seeded).
+    """
+    current = _snap(plane)
+    for _ in range(config.refit_iterations):
+        step = _irls_step(current, cloud, config)
+        if step is None:
+            break
+        snapped = _snap(step[0])
+        if np.array_equal(snapped.normal, current.normal) and snapped.offset == current.offset:
+            break
+        current = snapped
+    step = _irls_step(current, cloud, config)
+    if step is None:
+        return PlaneFit(current, 0, len(cloud), float("nan"), float("nan"), float("nan"), float("nan"))
+    return _fit_quality(*step, len(cloud))
+
+
+def _snap(plane: Plane) -> Plane:
+    normal = np.round(plane.normal, 7)
+    return Plane(normal / np.linalg.norm(normal), round(float(plane.offset), 7))
+
+
+def _irls_step(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig):
+    """One reweighted solve from ``plane``: the new plane and what it was fitted to (None if nothing)."""
+    near = _gate(plane, cloud, config)
+    z = cloud.points[near, 2]
+    rays, inverse = cloud.points[near] / z[:, None], 1.0 / z
+    sigma_inverse = cloud.sigma[near] / z**2
+    e = (rays @ (-plane.normal / plane.offset) - inverse) / sigma_inverse
+    scale = max(1.4826 * float(np.median(np.abs(e))) if len(e) else 0.0, MIN_SCALE)
+    u = e / (config.tukey_c * scale)
+    weights = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0) / sigma_inverse**2
+    if np.count_nonzero(weights) < 3:
+        return None
+    weighted = rays * weights[:, None]
+    q = np.linalg.solve(weighted.T @ rays, weighted.T @ inverse)
+    return Plane(-q / np.linalg.norm(q), 1.0 / float(np.linalg.norm(q))), rays, inverse, weights, scale
+
+
+def _fit_quality(
+    plane: Plane, rays: np.ndarray, inverse: np.ndarray, weights: np.ndarray, scale: float, searched: int
+) -> PlaneFit:
+    inlier = weights > 0
+    count = int(np.count_nonzero(inlier))
+    residual = plane.distance(rays[inlier] / inverse[inlier, None])
+    rms_mm = 1000.0 * float(np.sqrt(np.mean(residual**2))) if count else float("nan")
+    normal_sigma_deg = offset_sigma_mm = float("nan")
+    if count >= 3:
+        # cov(q) = s²·(Σ w r rᵀ)⁻¹ (weights are 1/σ², rescaled by the observed scale²);
+        # n = −q/|q| and d = 1/|q| give cov(n) = d²·P·cov(q)·P (P = I − nnᵀ), var(d) = d⁴·nᵀcov(q)n.
+        cov_q = np.linalg.inv((rays * weights[:, None]).T @ rays) * scale**2
+        project = np.eye(3) - np.outer(plane.normal, plane.normal)
+        cov_n = plane.offset**2 * project @ cov_q @ project
+        normal_sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov_n)[-1], 0.0))))
+        offset_sigma_mm = 1000.0 * plane.offset**2 * float(np.sqrt(max(plane.normal @ cov_q @ plane.normal, 0.0)))
+    return PlaneFit(plane, count, searched, rms_mm, normal_sigma_deg, offset_sigma_mm, scale)
+
+
+def find_planes(
+    cloud: PlanePoints, up: np.ndarray, config: PlaneSearchConfig, rng: np.random.Generator, seed: int
+) -> list[PlaneFit]:
+    """The largest planes facing about ``up``, each refitted; its points are removed before the next search."""
+    fits: list[PlaneFit] = []
+    with np.errstate(invalid="ignore"):
+        remaining = np.flatnonzero(cloud.normals @ up >= np.cos(np.radians(config.search_up_deg)))
+    for round_ in range(config.max_planes):
+        if len(remaining) < 3:
+            break
+        sample = remaining[rng.choice(len(remaining), min(config.ransac_points, len(remaining)), replace=False)]
+        found = ransac_plane(cloud.points[sample], config, seed + round_)
+        if found is None or len(found[1]) < 3:
+            break
+        if len(found[1]) * len(remaining) / len(sample) < _min_inliers(len(cloud), config):
+            break  # RANSAC finds the largest plane first: every later one is smaller still
+        candidates = cloud.take(remaining)
+        fit = refit_plane(found[0], candidates, config)
+        if fit.inliers < _min_inliers(len(cloud), config):
+            break
+        fits.append(replace(fit, points=len(cloud)))
+        taken = _gate(fit.plane, candidates, config)
+        if np.count_nonzero(taken) < len(found[1]):  # make progress whatever the refit took
+            taken[np.searchsorted(remaining, sample[found[1]])] = True
+        remaining = remaining[~taken]
+    return fits
+
+
+def _min_inliers(total: int, config: PlaneSearchConfig) -> float:
+    return max(config.min_points, config.min_fraction * total)

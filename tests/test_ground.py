@@ -1,0 +1,451 @@
+"""The ground stage, judged against the truth of synthetic rooms.
+
+Targets (issue): gravity within 0.05° and height within 3 mm with realistic
+noise, 0.005° / 0.5 mm noise-free; yaw and XZ untouched. The synthetic ZED
+noise has a static, smooth disparity bias that pooling cannot remove and that
+tilts every plane a camera sees, the floor included: no floor fit can undo it
+(it is a plane again). So the realistic-noise tests are split in two: with the
+bias taken out of the observations the stage must meet the targets by a wide
+margin, and with the bias in it must stay within a small margin of the best
+any floor fit can do (the plane through the exact floor pixels plus the bias).
+Scenes are 640×360 with 3 frames: small enough for the whole file to run in
+seconds, large enough to keep the point of each test.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigcal import poses
+from rigcal.errors import CalibrationError
+from rigcal.evaluate import camera_errors
+from rigcal.rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor
+from rigcal.stages import StageContext, available_stages
+from rigcal.synth import SCENES, SceneSpec, SynthConfig, generate
+from rigcal.synth import cameras as synth_cameras
+from rigcal.synth import scenes as synth_scenes
+from rigcal.unproject import CameraPoints, UnprojectConfig
+from rigcal_ground import GroundConfig, GroundStage, Plane
+from rigcal_ground.config import FloorChoiceConfig, PlaneSearchConfig
+from rigcal_ground.consensus import FloorCandidate, choose_floor
+from rigcal_ground.levelling import level, rotation_taking, yaw_pitch_roll_deg
+from rigcal_ground.normals import grid_normals
+from rigcal_ground.plane import PlaneFit, PlanePoints, refit_plane
+
+SMALL = dict(width=640, height=360, frames=3)
+KINDS = ["furnished", "bare", "corridor"]
+REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+
+
+@lru_cache(maxsize=None)
+def scene(kind: str = "furnished", noise: str = "realistic", seed: int = 0, **size):
+    return generate(SynthConfig(scene=kind, noise=noise, seed=seed, **(size or SMALL)))
+
+
+def run(rig: Rig, observations: dict, config: GroundConfig | None = None):
+    ctx = StageContext(Dataset(rig, dict(observations), Path("synthetic")))
+    report = GroundStage().run(ctx, config or GroundConfig())
+    return ctx, report
+
+
+def floor_id(s) -> int:
+    return [o["label"] for o in s.meta["objects"]].index("floor")
+
+
+def without_bias(s) -> dict[str, DepthObservation]:
+    """The observations with the static disparity bias taken out (median pooling commutes with it)."""
+    out = {}
+    for name, obs in s.observations.items():
+        fb = s.truth.sensors[name].intrinsics.fx * s.truth.sensors[name].baseline_m
+        out[name] = DepthObservation(fb / (fb / obs.depth - s.disparity_bias[name]), obs.confidence, obs.frame_count)
+    return out
+
+
+def bias_limited_errors(s, name: str) -> tuple[float, float]:
+    """(gravity °, height mm) of the plane through the exact floor pixels plus the static bias.
+
+    That is the best any floor fit can do: the bias is smooth and static, so its
+    affine part over the floor is indistinguishable from a tilt.
+    """
+    sensor, truth = s.truth.sensors[name], s.truth.world_from_camera[name]
+    intr, fb = sensor.intrinsics, sensor.intrinsics.fx * sensor.baseline_m
+    v, u = np.nonzero((s.surface[name] == floor_id(s)) & np.isfinite(s.true_depth[name]))
+    inverse = 1.0 / s.true_depth[name][v, u] + s.disparity_bias[name][v, u] / fb  # inverse depth is linear in a plane
+    rays = np.column_stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(len(u))])
+    q = np.linalg.lstsq(rays, inverse, rcond=None)[0]
+    normal, height = -q / np.linalg.norm(q), 1.0 / np.linalg.norm(q)
+    return poses.angle_between_deg(normal, poses.up_in_camera(truth)), 1000.0 * abs(height - truth[1, 3])
+
+
+def wall_only_depth(s, name: str, distance: float = 1.5) -> np.ndarray:
+    """What the camera would see pointed at a wall: a vertical plane ``distance`` ahead, nothing else."""
+    intr, pose = s.truth.sensors[name].intrinsics, s.truth.world_from_camera[name]
+    ahead = pose[:3, 2] * [1.0, 0.0, 1.0]
+    wall_normal = pose[:3, :3].T @ (ahead / np.linalg.norm(ahead))  # camera frame, pointing away
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
+    denom = ((u - intr.cx) / intr.fx) * wall_normal[0] + ((v - intr.cy) / intr.fy) * wall_normal[1] + wall_normal[2]
+    with np.errstate(divide="ignore"):
+        return np.where(denom > 0.05, distance / denom, np.nan).astype(np.float32)
+
+
+# --- the stage as a plugin ------------------------------------------------------------
+
+
+def test_stage_is_registered_and_declared():
+    assert available_stages()["ground"] is GroundStage
+    assert GroundStage.name == "ground" and GroundStage.requires == ()
+    assert GroundStage.summary and "\n" not in GroundStage.summary
+    config = GroundStage.Config()
+    assert isinstance(config.unproject, UnprojectConfig)
+
+    def undocumented(model) -> list[str]:
+        missing = [name for name, f in type(model).model_fields.items() if not f.description]
+        for name in type(model).model_fields:
+            value = getattr(model, name)
+            if hasattr(type(value), "model_fields"):
+                missing += [f"{name}.{m}" for m in undocumented(value)]
+        return missing
+
+    assert undocumented(config) == []
+    assert GroundStage.Config(**{"planes": {"max_planes": 3}, "seed": 4}).planes.max_planes == 3
+
+
+# --- accuracy against the truth ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", [*KINDS, "noise-free"])
+def test_noise_free_scenes_are_levelled_exactly(kind):
+    s = scene(kind, "none")
+    ctx, report = run(s.initial, s.observations)
+    assert report.failed == []
+    for name, err in camera_errors(ctx.rig, s.truth).items():
+        assert err.gravity_deg < 0.005, (name, err)
+        assert err.height_mm < 0.5, (name, err)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_realistic_noise_without_static_bias_beats_the_target(kind):
+    """Random disparity noise, flying pixels, drop-outs, clutter on the floor: well inside 0.05° / 3 mm."""
+    s = scene(kind)
+    ctx, report = run(s.initial, without_bias(s))
+    assert report.failed == []
+    for name, err in camera_errors(ctx.rig, s.truth).items():
+        assert err.gravity_deg < 0.03, (name, err)
+        assert err.height_mm < 1.5, (name, err)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_realistic_noise_is_limited_only_by_the_static_bias(kind):
+    s = scene(kind)
+    initial = camera_errors(s.initial, s.truth)
+    ctx, report = run(s.initial, s.observations)
+    assert report.failed == []
+    for name, err in camera_errors(ctx.rig, s.truth).items():
+        best_gravity, best_height = bias_limited_errors(s, name)
+        assert err.gravity_deg < best_gravity + 0.025, (name, err, best_gravity)
+        assert err.height_mm < best_height + 1.5, (name, err, best_height)
+        assert err.gravity_deg < 0.12 and err.height_mm < 5.0, (name, err)
+        assert err.gravity_deg < initial[name].gravity_deg / 3, (name, err, initial[name])
+
+
+def test_strong_noise_still_levels():
+    s = scene("furnished", "strong")
+    ctx, report = run(s.initial, s.observations)
+    assert report.failed == []
+    for name, err in camera_errors(ctx.rig, s.truth).items():
+        best_gravity, best_height = bias_limited_errors(s, name)
+        assert err.gravity_deg < best_gravity + 0.05, (name, err, best_gravity)
+        assert err.height_mm < best_height + 3.0, (name, err, best_height)
+
+
+def test_yaw_and_horizontal_position_are_untouched():
+    s = scene("furnished")
+    ctx, _ = run(s.initial, s.observations)
+    for name in s.initial.names:
+        before, after = s.initial.world_from_camera[name], ctx.rig.world_from_camera[name]
+        assert poses.is_rigid(after, 1e-12)
+        np.testing.assert_allclose(after[[0, 2], 3], before[[0, 2], 3], rtol=0, atol=1e-12)
+        assert abs(poses.yaw_deg(after[:3, :3]) - poses.yaw_deg(before[:3, :3])) < 1e-9
+        assert not np.allclose(after, before)  # pitch, roll and height did change
+
+
+def test_results_are_reproducible():
+    s = scene("furnished")
+    first, _ = run(s.initial, s.observations)
+    second, _ = run(s.initial, s.observations)
+    for name in s.initial.names:
+        np.testing.assert_array_equal(first.rig.world_from_camera[name], second.rig.world_from_camera[name])
+
+
+# --- the floor, not a table top or a wall ----------------------------------------------------
+
+
+@pytest.fixture
+def big_table(monkeypatch):
+    """A room whose middle is filled by a 3 × 2.4 m table top at 0.75 m: the largest plane most cameras see."""
+    spec = SceneSpec(
+        "big-table",
+        "6 x 5 m room with a 3 x 2.4 m table",
+        lambda rng: synth_scenes.shell(-3.0, 3.0, -2.5, 2.5) + synth_scenes.table(0.0, 0.0, sx=3.0, sz=2.4),
+        lambda n, rng: synth_cameras.room_mounts(n, 3.0, 2.5, rng),
+    )
+    monkeypatch.setitem(SCENES, "big-table", spec)
+    return generate(SynthConfig(scene="big-table", noise="realistic", **SMALL))
+
+
+def test_a_large_table_top_is_not_taken_for_the_floor(big_table):
+    s = big_table
+    ctx, report = run(s.initial, s.observations)
+    assert report.failed == []
+    assert all(report.cameras[n]["candidates"] >= 2 for n in s.initial.names)  # the table was a candidate
+    for name, err in camera_errors(ctx.rig, s.truth).items():
+        assert err.height_mm < 5.0 and err.gravity_deg < 0.15, (name, err)
+
+
+def test_a_camera_that_sees_only_the_table_is_flagged(big_table):
+    s = big_table
+    observations = dict(s.observations)
+    floor = s.surface["cam0"] == floor_id(s)
+    observations["cam0"] = DepthObservation(np.where(floor, np.nan, s.observations["cam0"].depth), None)
+    ctx, report = run(s.initial, observations)
+    assert report.failed == ["cam0"]
+    assert ctx.flags["cam0"] == ["floor_inconsistent"]
+    assert report.cameras["cam0"]["offset_from_consensus_m"] == pytest.approx(0.75, abs=0.05)
+    np.testing.assert_array_equal(ctx.rig.world_from_camera["cam0"], s.initial.world_from_camera["cam0"])
+    errors = camera_errors(ctx.rig, s.truth)
+    assert all(errors[n].height_mm < 5.0 for n in s.initial.names if n != "cam0")
+
+
+def test_cameras_without_a_floor_are_reported_and_left_alone():
+    s = scene("furnished")
+    observations = dict(s.observations)
+    observations["cam1"] = DepthObservation(wall_only_depth(s, "cam1"), None)
+    observations["cam2"] = DepthObservation(np.full_like(s.observations["cam2"].depth, np.nan), None)
+    ctx, report = run(s.initial, observations)
+    assert sorted(report.failed) == ["cam1", "cam2"]
+    for name in ("cam1", "cam2"):
+        assert "no_floor" in ctx.flags[name]
+        assert report.cameras[name]["status"] == "no_floor"
+        np.testing.assert_array_equal(ctx.rig.world_from_camera[name], s.initial.world_from_camera[name])
+        warning = next(w for w in ctx.warnings if name in w.cameras)
+        assert warning.stage == "ground" and f"'{name}'" in warning.message and "floor" in warning.message
+        assert name not in ctx.cache["floor"]
+    errors = camera_errors(ctx.rig, s.truth)
+    for name in ("cam0", "cam3"):
+        assert errors[name].gravity_deg < 0.12 and errors[name].height_mm < 5.0
+
+
+def test_no_camera_with_a_floor_is_a_calibration_error():
+    s = scene("furnished")
+    observations = {n: DepthObservation(wall_only_depth(s, n), None) for n in s.initial.names}
+    observations["cam3"] = DepthObservation(np.full_like(s.observations["cam3"].depth, np.nan), None)
+    with pytest.raises(CalibrationError, match="no camera sees a usable floor") as caught:
+        run(s.initial, observations)
+    assert all(f"'{n}'" in str(caught.value) for n in s.initial.names)
+    assert caught.value.exit_code == 3
+
+
+# --- what later stages get ----------------------------------------------------------------
+
+
+def test_cache_holds_points_and_floors_for_later_stages():
+    s = scene("furnished")
+    ctx, _ = run(s.initial, s.observations)
+    clouds = ctx.cache["camera_points"]
+    assert set(clouds) == set(s.initial.names) and all(isinstance(c, CameraPoints) for c in clouds.values())
+    assert ctx.cache["camera_points_config"] == GroundConfig().unproject.model_dump()
+    for name, floor in ctx.cache["floor"].items():
+        pose = ctx.rig.world_from_camera[name]
+        assert isinstance(floor, Plane) and abs(np.linalg.norm(floor.normal) - 1) < 1e-12
+        np.testing.assert_allclose(pose[:3, :3] @ floor.normal, poses.UP, atol=1e-12)  # up, in the camera frame
+        assert floor.offset == pytest.approx(pose[1, 3], abs=1e-12)  # the camera's height above y = 0
+
+    # Same settings: the points are reused as they are; other settings: made afresh.
+    kept = dict(clouds)
+    GroundStage().run(ctx, GroundConfig())
+    assert all(ctx.cache["camera_points"][n] is kept[n] for n in kept)
+    GroundStage().run(ctx, GroundConfig(unproject=UnprojectConfig(stride=3)))
+    assert all(ctx.cache["camera_points"][n] is not kept[n] for n in kept)
+    assert ctx.cache["camera_points_config"]["stride"] == 3
+
+
+def test_report_has_corrections_fits_and_a_summary():
+    s = scene("furnished")
+    ctx, report = run(s.initial, s.observations)
+    assert report.name == "ground" and report.failed == [] and report.seconds > 0
+    for name in s.initial.names:
+        cam = report.cameras[name]
+        before, after = s.initial.world_from_camera[name], ctx.rig.world_from_camera[name]
+        assert cam["status"] == "levelled"
+        assert cam["correction"]["tilt_deg"] == pytest.approx(poses.tilt_deg(after, before), abs=1e-5)
+        assert cam["correction"]["height_mm"] == pytest.approx(1000 * (after[1, 3] - before[1, 3]), abs=1e-3)
+        pitch = np.radians(yaw_pitch_roll_deg(after[:3, :3])[1])  # roll turns the up vector by cos(pitch) of itself
+        small_angles = np.hypot(cam["correction"]["pitch_deg"], np.cos(pitch) * cam["correction"]["roll_deg"])
+        assert small_angles == pytest.approx(cam["correction"]["tilt_deg"], rel=0.02)
+        floor = cam["floor"]
+        assert floor["inliers"] > 5000 and 0 < floor["rms_mm"] < 100 and 0 < floor["normal_sigma_deg"] < 0.05
+    summary = report.summary
+    assert summary["levelled"] == 4 and summary["failed"] == []
+    assert summary["max_tilt_correction_deg"] == pytest.approx(
+        max(c["correction"]["tilt_deg"] for c in report.cameras.values()), abs=1e-4
+    )
+
+
+def test_four_hd720_cameras_are_levelled_quickly():
+    s = scene("furnished", "realistic", width=1280, height=720, frames=1)
+    run(s.initial, s.observations)  # warm up imports and Open3D
+    started = time.perf_counter()
+    run(s.initial, s.observations)
+    assert time.perf_counter() - started < 1.5  # ~0.3 s on 2 slow cores; the bound is for a busy machine
+
+
+def floor_and_wall_depth(intr: Intrinsics, world_from_camera: np.ndarray, wall_z: float) -> np.ndarray:
+    """Exact depth of the floor y = 0 and a wall z = ``wall_z`` (world), whichever a ray meets first."""
+    v, u = np.mgrid[0 : intr.height, 0 : intr.width]
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones(u.shape)], axis=-1)
+    world = rays @ world_from_camera[:3, :3].T  # per unit of depth
+    centre = world_from_camera[:3, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        to_floor = np.where(world[..., 1] < 0, -centre[1] / world[..., 1], np.inf)
+        to_wall = np.where(world[..., 2] > 0, (wall_z - centre[2]) / world[..., 2], np.inf)
+    depth = np.minimum(to_floor, to_wall)
+    return np.where(np.isfinite(depth), depth, np.nan).astype(np.float32)
+
+
+def test_one_camera_looking_at_floor_and_wall():
+    """The analytic case: one camera, exact floor and wall; also checks the normals the fit relies on."""
+    intr = Intrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
+    truth = synth_cameras.Mount(np.array([0.2, 1.9, 0.0]), np.array([0.1, 0.0, 1.0]), 30.0, 2.0).world_from_camera()
+    initial = truth @ poses.make_pose(poses.so3_exp(np.radians([1.0, -0.7, 0.6])), [0.02, -0.03, 0.01])
+    depth = floor_and_wall_depth(intr, truth, wall_z=4.0)
+    rig = Rig({"solo": Sensor("solo", intr, baseline_m=0.12)}, {"solo": initial}, "solo")
+    ctx, report = run(rig, {"solo": DepthObservation(depth)})
+    err = camera_errors(ctx.rig, Rig(rig.sensors, {"solo": truth}, "solo"))["solo"]
+    assert err.gravity_deg < 1e-4 and err.height_mm < 0.01
+    assert report.cameras["solo"]["candidates"] == 1  # the wall is never a floor candidate
+
+    cloud = ctx.cache["camera_points"]["solo"]
+    normals = grid_normals(cloud.points, intr, GroundConfig().unproject.stride, 3)
+    world_normals = normals @ truth[:3, :3].T
+    on_floor = np.abs(poses.transform_points(truth, cloud.points)[:, 1]) < 1e-4
+    known = np.isfinite(normals[:, 0])
+    assert np.abs(world_normals[on_floor & known & (cloud.points[:, 2] < 3.0)] - [0, 1, 0]).max() < 1e-3
+    wall = ~on_floor & known & (poses.transform_points(truth, cloud.points)[:, 1] > 0.1)
+    assert wall.sum() > 1000 and np.abs(world_normals[wall] - [0, 0, -1]).max() < 1e-3
+
+
+def _sun3d_rig(root: Path):
+    import open3d as o3d
+
+    k = np.loadtxt(root / "camera-intrinsics.txt")
+    sensors, world_from_camera, observations = {}, {}, {}
+    for pose_file in sorted((root / "seq-01").glob("frame-*.pose.txt")):
+        name = pose_file.name.split(".")[0]
+        depth = np.asarray(o3d.io.read_image(str(pose_file.with_name(f"{name}.depth.png")))).astype(np.float32) / 1000
+        sensors[name] = Sensor(name, Intrinsics.from_matrix(k, depth.shape[1], depth.shape[0]), baseline_m=0.075)
+        world_from_camera[name] = np.loadtxt(pose_file)
+        observations[name] = DepthObservation(np.where(depth > 0, depth, np.nan))
+    return sensors, world_from_camera, observations
+
+
+@pytest.mark.skipif(not (REALDATA / "sun3d_studyroom_nvblox").is_dir(), reason="shared/realdata not present")
+def test_real_rgbd_frames_find_the_carpet_floor():
+    """SUN3D study room (Asus Xtion, carpet): every view finds its floor, at heights the dataset's poses agree on.
+
+    The dataset's world is not gravity-aligned. A first run with a wide tilt tolerance, in a world where the
+    first view is taken as level, finds that view's floor; the world turned to make that floor level (and then
+    tilted 2° on purpose, like an ArUco world) is the initial calibration of the real run.
+    """
+    sensors, world_from_camera, observations = _sun3d_rig(REALDATA / "sun3d_studyroom_nvblox")
+    first = next(iter(sensors))
+    level_first = poses.make_pose(np.diag([-1.0, -1.0, 1.0]), [0, 0, 0]) @ poses.invert(world_from_camera[first])
+    rough = {n: level_first @ p for n, p in world_from_camera.items()}
+    probe, _ = run(Rig(sensors, rough, first), observations, GroundConfig(floor={"max_tilt_deg": 44.0}))
+    up = rough[first][:3, :3] @ probe.cache["floor"][first].normal
+    aruco_like = poses.make_pose(poses.so3_exp(np.radians([2.0, 0.0, 0.0])) @ rotation_taking(up, poses.UP), [0, 0, 0])
+    _, report = run(Rig(sensors, {n: aruco_like @ p for n, p in rough.items()}, first), observations)
+
+    assert report.failed == [] and report.summary["levelled"] == len(sensors) == 5
+    heights = [report.cameras[n]["floor"]["initial_height_m"] for n in sensors]
+    assert max(heights) - min(heights) < 0.05  # the dataset's poses agree to about 1.4–3 cm
+    for name in sensors:
+        assert report.cameras[name]["floor"]["inliers"] > 2000
+        assert 1.0 < report.cameras[name]["correction"]["tilt_deg"] < 5.0  # the 2° tilt plus the dataset's errors
+
+
+# --- the parts on their own ---------------------------------------------------------------------
+
+
+def test_levelling_keeps_heading_where_the_minimal_rotation_would_not():
+    # A camera pitched 40° down and rolled 1°, slightly off: levelled with the true floor it becomes the truth
+    # up to its heading and XZ, which stay as they were.
+    mount = synth_cameras.Mount(np.array([1.0, 2.2, -0.5]), np.array([0.6, 0.0, 0.8]), 40.0, 1.0)
+    true_pose = mount.world_from_camera()
+    wrong = true_pose @ poses.make_pose(poses.so3_exp(np.radians([0.8, 0.5, -1.2])), [0.01, -0.02, 0.015])
+    floor_in_camera = Plane(poses.up_in_camera(true_pose), float(true_pose[1, 3]))
+    levelled, correction = level(wrong, floor_in_camera)
+    np.testing.assert_allclose(poses.up_in_camera(levelled), floor_in_camera.normal, atol=1e-12)
+    assert levelled[1, 3] == pytest.approx(2.2, abs=1e-12)
+    np.testing.assert_allclose(levelled[[0, 2], 3], wrong[[0, 2], 3], atol=1e-12)
+    assert poses.yaw_deg(levelled[:3, :3]) == pytest.approx(poses.yaw_deg(wrong[:3, :3]), abs=1e-9)
+    minimal = rotation_taking(wrong[:3, :3] @ floor_in_camera.normal, poses.UP) @ wrong[:3, :3]
+    assert abs(poses.yaw_deg(minimal) - poses.yaw_deg(wrong[:3, :3])) > 0.1  # why the heading is restored
+    assert correction.tilt_deg == pytest.approx(poses.tilt_deg(wrong, true_pose), abs=1e-9)
+    yaw, pitch, roll = yaw_pitch_roll_deg(true_pose[:3, :3])
+    assert (pitch, roll) == (pytest.approx(40.0), pytest.approx(1.0))
+
+
+def test_weighted_refit_is_exact_on_a_plane_with_clutter_standing_on_it():
+    rng = np.random.default_rng(1)
+    plane = Plane(np.array([0.0, -0.8, -0.6]), 2.0)  # camera 2 m above a floor it looks down on
+    basis = np.linalg.svd(plane.normal[None])[2][1:]
+    on = -plane.offset * plane.normal + rng.uniform(-3, 3, (5000, 2)) @ basis
+    on = on[on[:, 2] > 0.5]
+    post = -plane.offset * plane.normal + 0.3 * basis[0] + rng.uniform(0.0, 0.05, (400, 1)) * plane.normal
+    points = np.vstack([on, post])
+    normals = np.vstack([np.tile(plane.normal, (len(on), 1)), np.tile(basis[1], (len(post), 1))])
+    cloud = PlanePoints(points, 0.01 * points[:, 2] ** 2, normals)
+    start = Plane(poses.so3_exp([0.01, 0.0, 0.0]) @ plane.normal, 2.01)
+    fit = refit_plane(start, cloud, PlaneSearchConfig())
+    assert poses.angle_between_deg(fit.plane.normal, plane.normal) < 1e-7
+    assert fit.plane.offset == pytest.approx(2.0, abs=1e-9)
+    assert fit.inliers == len(on)
+
+
+def _candidate(height: float) -> FloorCandidate:
+    fit = PlaneFit(Plane(np.array([0.0, -1.0, 0.0]), 2.0), 5000, 20000, 5.0, 0.01, 0.1, 1.0)
+    return FloorCandidate(fit, 0.5, height)
+
+
+def test_consensus_takes_the_floor_most_cameras_see_and_rejects_the_odd_one():
+    config = FloorChoiceConfig()
+    choice = choose_floor(
+        {
+            "a": [_candidate(0.01), _candidate(0.76)],  # floor and table
+            "b": [_candidate(-0.02)],
+            "c": [_candidate(0.75)],  # sees only the table
+            "d": [],
+        },
+        config,
+    )
+    assert choice.floors["a"].height_m == 0.01 and choice.floors["b"].height_m == -0.02
+    assert choice.inconsistent == {"c": pytest.approx(0.75 - choice.height_m)}
+    assert choice.no_floor == ["d"]
+    # One camera alone: the lowest of its horizontal planes; a tie between floor and table: the lower.
+    assert choose_floor({"a": [_candidate(0.02), _candidate(0.8)]}, config).floors["a"].height_m == 0.02
+    tie = choose_floor({"a": [_candidate(0.0), _candidate(0.7)], "b": [_candidate(0.01), _candidate(0.72)]}, config)
+    assert tie.height_m == pytest.approx(0.005)
+    assert choose_floor({"a": [], "b": []}, config).floors == {}
+    # Every camera sees the table, one sees nothing else: the floor still wins (it is lower).
+    table = choose_floor({"a": [_candidate(0.0), _candidate(0.75)], "b": [_candidate(0.76)]}, config)
+    assert table.floors["a"].height_m == 0.0 and set(table.inconsistent) == {"b"}
+    # A spurious plane below the floor in one camera of three does not become the floor.
+    low = choose_floor(
+        {"a": [_candidate(-0.4), _candidate(0.0)], "b": [_candidate(0.01)], "c": [_candidate(0.02)]}, config
+    )
+    assert low.floors["a"].height_m == 0.0 and low.inconsistent == {}
