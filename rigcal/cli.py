@@ -152,6 +152,39 @@ def _print_truth_errors(result, truth_cal) -> None:
 
 
 @app.command()
+def validate(
+    input: Annotated[Path, typer.Argument(help="HDF5 depth file recorded with the rig")],
+    calibration: Annotated[Path, typer.Option(help="calibration.json to check (full or minimal form)")],
+    output: Annotated[Optional[Path], typer.Option("-o", "--output", help="directory for validation.json")] = None,
+    stage: Annotated[str, typer.Option(help="check up to this stage: ground (floor only) or icp (floor and neighbours)")] = "icp",
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
+) -> None:
+    """Check that a calibration still holds: exit 0 if it does, 1 if a camera has moved."""
+    from .io import read_dataset
+    from .io.calibration import read_calibration
+    from .validate import validate as run_validate, write_validation
+
+    cal = read_calibration(calibration)
+    dataset = read_dataset(input)
+    result = run_validate(dataset, cal, stage=stage, progress=_progress_printer(not quiet))
+    table = Table(title=f"validation of {calibration} on {input}")
+    for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
+        table.add_column(col, justify="left" if col in ("camera", "verdict") else "right")
+    for name, c in result.cameras.items():
+        verdict = "[green]holds[/green]" if c["holds"] else "[red]moved: " + ", ".join(c["why"]) + "[/red]"
+        table.add_row(name, f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}",
+                      str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
+    out.print(table)
+    if output is not None:
+        out.print(f"validation: {write_validation(Path(output) / 'validation.json', result)}")
+    if result.holds:
+        out.print("[green]the calibration holds[/green]")
+    else:
+        out.print(f"[red]camera(s) moved: {', '.join(result.moved)}[/red]")
+        raise typer.Exit(1)
+
+
+@app.command()
 def inspect(input: Annotated[Path, typer.Argument(help="HDF5 depth file")]) -> None:
     """List every camera: image size, valid pixels, depth range, frames, initial extrinsic."""
     import numpy as np

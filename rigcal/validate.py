@@ -1,0 +1,100 @@
+"""Does a calibration still hold for this data?
+
+The data is calibrated again, starting at the calibration under test, and
+every camera's correction is the verdict: a camera that still fits the
+floor and its neighbours is not moved (beyond the noise of the data), a
+camera that was knocked is moved back by about the knock. Per camera the
+result carries the floor tilt and height in the calibrated world (from the
+ground stage) and the motion the ICP stage wanted; per pair the alignment
+residual.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from . import poses
+from .io.atomic import write_text
+from .io.calibration import Calibration
+from .pipeline import refine
+from .rig import Dataset
+
+
+class Tolerances(BaseModel):
+    """How far a camera may be from where the data puts it and still "hold"."""
+
+    rotation_deg: float = Field(0.25, description="largest correction of a camera's orientation")
+    translation_mm: float = Field(10.0, description="largest correction of a camera's position")
+    tilt_deg: float = Field(0.25, description="largest tilt of a camera's floor in the calibrated world")
+    height_mm: float = Field(10.0, description="largest height of a camera's floor above or below y = 0")
+
+
+@dataclass
+class Validation:
+    holds: bool
+    cameras: dict[str, dict[str, Any]]
+    pairs: list[dict[str, Any]]
+    moved: list[str]
+    warnings: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {
+            "format": "rigcal.validation",
+            "version": 1,
+            "verdict": "holds" if self.holds else "moved",
+            "moved": self.moved,
+            "cameras": self.cameras,
+            "pairs": self.pairs,
+            "warnings": self.warnings,
+        }
+
+
+def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None) -> Validation:
+    """Check ``calibration`` against ``dataset``; name the cameras that moved."""
+    tol = tolerances or Tolerances()
+    result = refine(dataset, stage=stage, init=calibration, reference=calibration.reference, progress=progress)
+    ground = next((r for r in result.reports if r.name == "ground"), None)
+    icp = next((r for r in result.reports if r.name == "icp"), None)
+    cameras, moved = {}, []
+    for name in result.rig.names:
+        before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
+        delta = poses.invert(before) @ after
+        entry: dict[str, Any] = {
+            "correction_rotation_deg": round(poses.rotation_angle_deg(delta[:3, :3]), 4),
+            "correction_translation_mm": round(1000 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])), 2),
+            "flags": result.flags.get(name, []),
+        }
+        floor = (ground.cameras.get(name) or {}).get("correction") if ground else None
+        if floor:
+            entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)
+            entry["floor_height_mm"] = round(float(floor["height_mm"]), 2)
+        reasons = []
+        if entry["correction_rotation_deg"] > tol.rotation_deg:
+            reasons.append(f"rotated by {entry['correction_rotation_deg']:.2f}°")
+        if entry["correction_translation_mm"] > tol.translation_mm:
+            reasons.append(f"shifted by {entry['correction_translation_mm']:.1f} mm")
+        if floor and abs(entry["floor_tilt_deg"]) > tol.tilt_deg:
+            reasons.append(f"floor tilted by {entry['floor_tilt_deg']:.2f}°")
+        if floor and abs(entry["floor_height_mm"]) > tol.height_mm:
+            reasons.append(f"floor off by {entry['floor_height_mm']:.1f} mm")
+        entry["holds"] = not reasons
+        entry["why"] = reasons
+        if reasons:
+            moved.append(name)
+        cameras[name] = entry
+    pairs = [
+        {k: e.get(k) for k in ("source", "target", "accepted", "reason", "rmse_mm", "fitness", "overlap") if k in e}
+        for e in (icp.edges if icp else [])
+    ]
+    warnings = [w.message for w in result.warnings]
+    return Validation(not moved, cameras, pairs, moved, warnings)
+
+
+def write_validation(path: str | Path, validation: Validation) -> Path:
+    return write_text(path, json.dumps(validation.to_json(), indent=2) + "\n")
