@@ -42,6 +42,11 @@ class IcpMethod(str, Enum):
     gicp = "gicp"
 
 
+class OutputFormat(str, Enum):
+    hdf5 = "hdf5"
+    mcap = "mcap"
+
+
 class Noise(str, Enum):
     none = "none"
     realistic = "realistic"
@@ -111,7 +116,7 @@ def _print_result(result, written: dict) -> None:
 
 @app.command()
 def refine(
-    input: Annotated[Path, typer.Argument(help="HDF5 depth file (rigcal.depth v1)")],
+    input: Annotated[Path, typer.Argument(help="HDF5 depth file (rigcal.depth v1) or ROS 2 / Foxglove MCAP recording")],
     output: Annotated[Path, typer.Option("-o", "--output", help="directory for calibration.json, rig_config.json, report.html")] = Path("rigcal-out"),
     stage: Annotated[str, typer.Option(help="run every stage up to and including this one (ground, icp)")] = "icp",
     reference: Annotated[Optional[str], typer.Option(help="reference camera (held fixed); default: the first camera")] = None,
@@ -122,6 +127,10 @@ def refine(
     band_height: Annotated[Optional[float], typer.Option(help="near-floor band height in metres (default 0.30)")] = None,
     colmap_model: Annotated[Optional[Path], typer.Option(help="COLMAP sparse model whose rig sensor poses to update (backed up first)")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="calibration.json with true poses: print the errors against it")] = None,
+    world_frame: Annotated[str, typer.Option(help="MCAP: tf frame the camera poses are chained from (REP 103, Z-up)")] = "map",
+    start: Annotated[Optional[float], typer.Option(help="MCAP: pool frames from this time (seconds from the recording start)")] = None,
+    end: Annotated[Optional[float], typer.Option(help="MCAP: pool frames up to this time (seconds from the recording start)")] = None,
+    export_mcap: Annotated[Optional[Path], typer.Option(help="also write the refined extrinsics (/tf_static) and the band cloud as MCAP, for Foxglove")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
 ) -> None:
     """Refine a rig's extrinsics and write calibration.json, rig_config.json and report.html."""
@@ -133,13 +142,41 @@ def refine(
         if value is not None:
             _set(cfg, *STAGE_FLAGS[flag], value)
     truth_cal = read_calibration(truth) if truth else None
+    read_options = _mcap_options(input, world_frame, start, end, init is not None)
     result = run_refine(
-        input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config
+        input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config,
+        read_options=read_options,
     )
     written = write_outputs(result, output, colmap_model=colmap_model)
+    if export_mcap is not None:
+        written["mcap"] = _export_mcap(export_mcap, result, world_frame)
     _print_result(result, written)
     if truth_cal is not None:
         _print_truth_errors(result, truth_cal)
+
+
+def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) -> dict:
+    """Reader options for MCAP input (the HDF5 reader takes none of them)."""
+    from .io.mcap import is_mcap
+
+    if not is_mcap(input):
+        if start is not None or end is not None:
+            raise InputError("--start/--end apply to MCAP recordings only", file=input)
+        return {}
+    return {"world_frame": world_frame, "start": start, "end": end, "require_tf": not have_init}
+
+
+def _export_mcap(path: Path, result, world_frame: str) -> Path:
+    from . import poses
+    from .io.mcap import export_mcap
+
+    band = {}
+    for name, cloud in result.cache.get("camera_points", {}).items():
+        pts = poses.transform_points(result.rig.world_from_camera[name], cloud.points[:: max(1, len(cloud) // 20000)])
+        band[name] = pts[(pts[:, 1] > -0.05) & (pts[:, 1] < 0.30)]
+    frame_ids = result.dataset.meta.get("mcap", {}).get("frame_ids")
+    export_mcap(path, result.rig, band_points=band, world_frame=world_frame, frame_ids=frame_ids)
+    return path
 
 
 def _print_truth_errors(result, truth_cal) -> None:
@@ -153,18 +190,29 @@ def _print_truth_errors(result, truth_cal) -> None:
 
 @app.command()
 def validate(
-    input: Annotated[Path, typer.Argument(help="HDF5 depth file recorded with the rig")],
+    input: Annotated[Path, typer.Argument(help="HDF5 depth file or MCAP recording made with the rig")],
     calibration: Annotated[Path, typer.Option(help="calibration.json to check (full or minimal form)")],
     output: Annotated[Optional[Path], typer.Option("-o", "--output", help="directory for validation.json")] = None,
     stage: Annotated[str, typer.Option(help="check up to this stage: ground (floor only) or icp (floor and neighbours)")] = "icp",
+    windows: Annotated[int, typer.Option(help="MCAP: replay in this many consecutive time windows")] = 4,
+    window_s: Annotated[Optional[float], typer.Option(help="MCAP: or in windows of this many seconds")] = None,
+    world_frame: Annotated[str, typer.Option(help="MCAP: tf world frame")] = "map",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
 ) -> None:
-    """Check that a calibration still holds: exit 0 if it does, 1 if a camera has moved."""
+    """Check that a calibration still holds: exit 0 if it does, 1 if a camera has moved.
+
+    An MCAP recording is replayed in time windows, and a camera that moved is
+    named with the time it moved; an HDF5 file is checked as one snapshot.
+    """
     from .io import read_dataset
     from .io.calibration import read_calibration
+    from .io.mcap import is_mcap
     from .validate import validate as run_validate, write_validation
 
     cal = read_calibration(calibration)
+    if is_mcap(input):
+        _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet)
+        return
     dataset = read_dataset(input)
     result = run_validate(dataset, cal, stage=stage, progress=_progress_printer(not quiet))
     table = Table(title=f"validation of {calibration} on {input}")
@@ -184,14 +232,52 @@ def validate(
         raise typer.Exit(1)
 
 
+def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet) -> None:
+    from .replay import replay_validate, write_replay
+
+    replay = replay_validate(input, cal, windows=windows, window_s=window_s, world_frame=world_frame, stage=stage,
+                             progress=_progress_printer(not quiet))
+    table = Table(title=f"replay of {input}: correction per window (mm / °)")
+    table.add_column("camera")
+    for w in replay.windows:
+        table.add_column(f"{w['start_s']:.1f}–{w['end_s']:.1f} s", justify="right")
+    for name in cal.world_from_sensor:
+        cells = []
+        for w in replay.windows:
+            c = w["cameras"].get(name, {})
+            text = f"{c.get('correction_translation_mm', float('nan')):.1f} / {c.get('correction_rotation_deg', float('nan')):.2f}"
+            cells.append(text if c.get("holds", True) else f"[red]{text}[/red]")
+        table.add_row(name, *cells)
+    out.print(table)
+    for message in replay.warnings:
+        out.print(f"[yellow]warning[/yellow]: {message}")
+    if output is not None:
+        for kind, path in write_replay(output, replay).items():
+            out.print(f"{kind:>12}: {path}")
+    if replay.holds:
+        out.print("[green]the calibration holds over the whole recording[/green]")
+        return
+    for name, m in replay.moved.items():
+        out.print(f"[red]camera '{name}' moved at about {m['since_s']:.1f} s: {', '.join(m['why'])}[/red]")
+    raise typer.Exit(1)
+
+
 @app.command()
-def inspect(input: Annotated[Path, typer.Argument(help="HDF5 depth file")]) -> None:
+def inspect(
+    input: Annotated[Path, typer.Argument(help="HDF5 depth file or MCAP recording")],
+    world_frame: Annotated[str, typer.Option(help="MCAP: tf world frame")] = "map",
+) -> None:
     """List every camera: image size, valid pixels, depth range, frames, initial extrinsic."""
     import numpy as np
 
     from .io import read_dataset
+    from .io.mcap import is_mcap
 
-    dataset = read_dataset(input)
+    read_options = {}
+    if is_mcap(input):
+        _describe_recording(input, world_frame)
+        read_options = {"world_frame": world_frame, "require_tf": False}
+    dataset = read_dataset(input, **read_options)
     table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s)")
     for col in ("camera", "size", "fx", "valid", "depth range (m)", "frames", "initial extrinsic"):
         table.add_column(col, justify="left" if col == "camera" else "right")
@@ -210,6 +296,29 @@ def inspect(input: Annotated[Path, typer.Argument(help="HDF5 depth file")]) -> N
             "yes" if dataset.has_initial_pose.get(name) else "[red]no[/red]",
         )
     out.print(table)
+    for message in dataset.warnings:
+        out.print(f"[yellow]warning[/yellow]: {message}")
+
+
+def _describe_recording(path: Path, world_frame: str) -> None:
+    """What an MCAP recording holds; an unusable one ends here with its reason (exit 2)."""
+    from .io.mcap import describe_mcap
+
+    info = describe_mcap(path, world_frame=world_frame)
+    out.print(
+        f"{path}: MCAP, profile {info['profile'] or '–'}, {info['dialect'] or 'unknown'} dialect, "
+        f"{info['messages']} messages over {info['duration_s'] or 0:.1f} s, written by {info['library'] or '?'}"
+    )
+    table = Table(title="topics")
+    for col in ("topic", "schema", "messages", "role", "encoding", "frame"):
+        table.add_column(col, justify="right" if col == "messages" else "left")
+    for t in info["topics"]:
+        table.add_row(t["topic"], t["schema"] or "–", str(t["count"]), t["role"] or "–", t["encoding"] or "–", t["frame_id"] or "–")
+    out.print(table)
+    for line in info["health"]:
+        out.print(f"[yellow]warning[/yellow]: {line}")
+    if not info["usable"]:
+        raise InputError("; ".join(info["missing"]) or "no usable depth camera", file=path)
 
 
 @app.command()
@@ -224,8 +333,14 @@ def synth(
     height: Annotated[Optional[int], typer.Option(help="image height")] = None,
     init_rotation: Annotated[float, typer.Option(help="initial rotation error per camera, degrees")] = 1.0,
     init_translation: Annotated[float, typer.Option(help="initial translation error per camera, metres")] = 0.025,
+    format: Annotated[OutputFormat, typer.Option("--format", help="hdf5 depth file or ROS 2 MCAP recording")] = OutputFormat.hdf5,
+    dialect: Annotated[str, typer.Option(help="MCAP: ros2 (sensor_msgs, tf2_msgs) or foxglove (protobuf schemas)")] = "ros2",
+    knock_camera: Annotated[Optional[str], typer.Option(help="MCAP: knock this camera part-way through the recording")] = None,
+    knock_at: Annotated[float, typer.Option(help="MCAP: when the knock happens, as a fraction of the recording")] = 0.5,
+    knock_yaw: Annotated[float, typer.Option(help="MCAP: knock yaw in degrees")] = 1.0,
+    knock_translation: Annotated[float, typer.Option(help="MCAP: knock translation in metres")] = 0.02,
 ) -> None:
-    """Ray-cast a synthetic room with ZED-like cameras: an HDF5 depth file plus its truth."""
+    """Ray-cast a synthetic room with ZED-like cameras: a depth file (HDF5 or MCAP) plus its truth."""
     from .synth import SCENES, SynthConfig, generate, write_scene
 
     if scene not in SCENES:
@@ -243,9 +358,33 @@ def synth(
     )
     with console.status(f"ray-casting scene '{scene}'…"):
         generated = generate(cfg)
-        paths = write_scene(generated, output)
+        if format == OutputFormat.mcap:
+            paths = _write_scene_mcap(generated, output, dialect, knock_camera, knock_at, knock_yaw, knock_translation)
+        else:
+            if knock_camera:
+                raise InputError("--knock-camera needs --format mcap (a knock happens during a recording)", field="--knock-camera")
+            paths = write_scene(generated, output)
     for kind, path in paths.items():
         out.print(f"{kind:>6}: {path}")
+
+
+def _write_scene_mcap(generated, output: Path, dialect, knock_camera, knock_at, knock_yaw, knock_translation) -> dict:
+    import json
+
+    from .io.atomic import write_text
+    from .io.mcap import write_scene_mcap
+    from .synth import truth_json
+
+    if knock_camera and knock_camera not in generated.truth.sensors:
+        raise InputError(f"unknown camera (cameras: {', '.join(generated.truth.names)})", camera=knock_camera, field="--knock-camera")
+    output.mkdir(parents=True, exist_ok=True)
+    meta = write_scene_mcap(
+        generated, output / "scene.mcap", knock_camera=knock_camera, knock_at=knock_at,
+        knock_yaw_deg=knock_yaw, knock_translation_m=knock_translation, dialect=dialect,
+    )
+    truth = truth_json(generated)
+    truth["recording"] = {k: v for k, v in meta.items() if k in ("dialect", "world_frame", "knock", "recording_start_ns")}
+    return {"recording": output / "scene.mcap", "truth": write_text(output / "truth.json", json.dumps(truth, indent=2, default=str))}
 
 
 @app.command()

@@ -117,9 +117,14 @@ def refine(
     init: Calibration | str | Path | None = None,
     progress: Callable[[str], None] | None = None,
     config_source: Path | None = None,
+    read_options: dict[str, Any] | None = None,
 ) -> RefineResult:
-    """Run every stage up to and including ``stage`` and return the refined rig."""
-    dataset = data if isinstance(data, Dataset) else read_dataset(data)
+    """Run every stage up to and including ``stage`` and return the refined rig.
+
+    ``read_options`` go to the reader (for MCAP: ``world_frame``, ``start``,
+    ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.read_dataset`).
+    """
+    dataset = data if isinstance(data, Dataset) else read_dataset(data, **(read_options or {}))
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     start = initial_rig(dataset, init, reference)
@@ -131,6 +136,8 @@ def refine(
     configs = stage_configs(chain, stages, config or {}, config_source)
 
     ctx = StageContext(dataset, start, progress)
+    for message in dataset.warnings:
+        ctx.warn("input", message)
     reports = []
     for name in chain:
         ctx.progress(f"stage {name}: {stages[name].summary}")

@@ -114,3 +114,5 @@ class Dataset:
     observations: dict[str, DepthObservation]
     source: Path
     has_initial_pose: dict[str, bool] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)  # what the reader salvaged or skipped, in plain words
+    meta: dict = field(default_factory=dict)  # reader-specific facts (e.g. MCAP topics, frame ids, time window)

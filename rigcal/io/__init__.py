@@ -22,5 +22,9 @@ def read_dataset(path: str | Path, **options) -> Dataset:
 
         return read_depth_file(path, **options)
     if magic.startswith(b"\x89MCAP"):
-        raise InputError("MCAP input is not supported by this version yet", file=path)
+        # Options: world_frame, start, end, sync_tolerance_ms, reference, max_frames, require_tf
+        # (see rigcal.io.mcap.read_mcap); the dataset carries .warnings and .meta["mcap"].
+        from .mcap import read_mcap
+
+        return read_mcap(path, **options)
     raise InputError("not an HDF5 depth file (expected the HDF5 signature)", file=path)

@@ -1,0 +1,210 @@
+"""One pass over the recording: topics, depth frames, confidence, camera infos and transforms.
+
+:class:`Pass` feeds on :meth:`.container.Container.messages`; depth frames of the
+time window are kept per (frame_id, topic) by a :class:`Decimator`, at most
+``max_frames`` spread evenly, with the confidence maps of the kept frames.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+from mcap.records import Channel, Message, Schema
+
+from .cameras import camera_name
+from .container import Container
+from .images import DEPTH_SCALE, confidence_array, depth_array
+from .messages import Decoders, Image, Info, Tf, Topic, make_topic, ros1_image_encoding
+from .schemas import ROS_IMAGE, norm_schema
+from .text import list_text
+from .window import Window
+
+
+class Decimator:
+    """Keeps at most ``limit`` items spread evenly over everything offered (doubling stride)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit, self.stride, self.seen = max(int(limit), 1), 1, 0
+        self.items: list[dict] = []
+
+    def wants(self) -> bool:
+        return self.seen % self.stride == 0
+
+    def offer(self, item: dict | None) -> bool:
+        """Call once per candidate (``item=None`` when :meth:`wants` said no); True if items were dropped."""
+        halved = False
+        if item is not None:
+            self.items.append(item)
+            if len(self.items) > self.limit:
+                self.items = self.items[::2]
+                self.stride *= 2
+                halved = True
+        self.seen += 1
+        return halved
+
+
+class Pass:
+    """Walk the messages once and gather topics, depth frames, camera infos and transforms.
+
+    ``pixels``: "all" decodes depth and confidence of the window (read_mcap),
+    "stamps" decodes only headers (iter_frame_sets' first pass), "first" decodes the
+    first message of each image/info topic only (describe_mcap).
+    """
+
+    def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None) -> None:
+        self.box, self.window, self.pixels = box, window, pixels
+        self.max_frames = max_frames
+        self.want = want  # iter_frame_sets: callback(topic, image) for the second pass
+        self.decoders = Decoders()
+        self.topics: dict[str, Topic] = {}
+        self.by_channel: dict[int, Topic] = {}
+        # (frame_id, topic) -> decimated depth frames / all stamps of the window
+        self.frames: dict[tuple[str, str], Decimator] = {}
+        self.stamps: dict[tuple[str, str], list[tuple[int, int]]] = defaultdict(list)  # (stamp, log_time)
+        self.all_counts: dict[tuple[str, str], int] = defaultdict(int)
+        self.confidence: dict[str, dict[int, np.ndarray]] = defaultdict(dict)  # frame_id -> stamp -> map
+        # Confidence is kept only for the depth frames the decimator keeps (or has not seen yet).
+        self.depth_seen: dict[str, set[int]] = defaultdict(set)
+        self.depth_kept: dict[str, set[int]] = defaultdict(set)
+        self.confidence_topics: dict[str, str] = {}
+        self.infos: list[Info] = []
+        self.tf: list[tuple[Tf, bool, str]] = []  # (transform, static, topic)
+        self.ros1_images: dict[str, tuple[str, str]] = {}
+        self.warned: set[str] = set()
+
+    def warn_once(self, key: str, message: str) -> None:
+        if key not in self.warned:
+            self.warned.add(key)
+            self.box.warnings.append(message)
+
+    def run(self) -> "Pass":
+        for schema, channel, msg in self.box.messages():
+            self.feed(schema, channel, msg)
+        return self
+
+    def feed(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
+        """Take one message into account."""
+        t = self.by_channel.get(channel.id)
+        if t is None:
+            t = self.topics.get(channel.topic)
+            if t is None or t.schema != (schema.name if schema else ""):
+                t = make_topic(schema, channel, self.decoders)
+                self.topics.setdefault(channel.topic, t)
+            self.by_channel[channel.id] = t
+        t.count += 1
+        if t.kind is None:
+            if channel.message_encoding == "ros1" and norm_schema(t.schema) == norm_schema(ROS_IMAGE) and t.topic not in self.ros1_images:
+                parsed = ros1_image_encoding(msg.data)
+                if parsed:
+                    self.ros1_images[t.topic] = parsed
+                    t.frame_id, t.encoding = parsed
+            return
+        if self.pixels == "first" and t.kind != "tf" and t.count > 1:
+            return
+        if self.pixels == "first" and t.kind == "tf" and t.count > 2000:
+            return
+        if t.role == "image" and t.count > 1:
+            return  # a non-depth image topic: one look was enough
+        if t.role in ("depth", "confidence"):
+            t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
+            t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)
+            if self.pixels != "first" and not self.window.contains(msg.log_time):
+                if t.role == "depth":
+                    self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += 1
+                return  # outside the window: counted, not decoded
+        try:
+            decoded = t.decode(msg.data)
+            item = t.convert(decoded)
+        except Exception as exc:  # noqa: BLE001 - a malformed message
+            t.bad_messages += 1
+            self.warn_once(f"bad:{t.topic}", f"topic {t.topic}: a {t.schema} message cannot be decoded ({exc.__class__.__name__}: {exc}); such messages are skipped")
+            return
+        if t.kind == "tf":
+            for tf in item:
+                self.tf.append((tf, t.static, t.topic))
+        elif t.kind == "info":
+            item.topic, item.log_time = t.topic, msg.log_time
+            self.infos.append(item)
+            if t.frame_id is None:
+                t.frame_id, t.width, t.height = item.frame_id, item.width, item.height
+        else:
+            self._image(t, item, msg.log_time)
+
+    def _image(self, t: Topic, img: Image, log_time: int) -> None:
+        if t.encoding is None:
+            t.encoding, t.frame_id, t.width, t.height = img.encoding, img.frame_id, img.width, img.height
+            if img.encoding in DEPTH_SCALE:
+                is_conf = "confidence" in t.topic.lower()
+                if is_conf and img.encoding != "32FC1":
+                    t.role = "image"
+                    t.note = f"a confidence topic must be 32FC1, found {img.encoding}"
+                else:
+                    t.role = "confidence" if is_conf else "depth"
+            else:
+                t.role = "image"
+                t.note = f"encoding {img.encoding} is not depth"
+        if t.role not in ("depth", "confidence"):
+            return
+        if img.encoding != t.encoding:
+            self.warn_once(f"enc:{t.topic}", f"topic {t.topic}: encoding changes from {t.encoding} to {img.encoding}; those messages are skipped")
+            return
+        if t.first_log is None:  # the first message of the topic
+            t.first_log = t.last_log = log_time
+        frame_id = img.frame_id.lstrip("/")
+        key = (frame_id, t.topic)
+        if t.role == "depth":
+            self.all_counts[key] += 1
+        if not self.window.contains(log_time) or self.pixels == "first":
+            return
+        if t.role == "confidence":
+            if self.pixels == "all":
+                self.confidence_topics.setdefault(frame_id, t.topic)
+                if img.stamp_ns in self.depth_seen[frame_id] and img.stamp_ns not in self.depth_kept[frame_id]:
+                    return  # its depth frame was not kept
+                try:
+                    self.confidence[frame_id][img.stamp_ns] = confidence_array(img)
+                except ValueError as exc:
+                    self.warn_once(f"px:{t.topic}", f"topic {t.topic}: {exc}; confidence ignored for such frames")
+            return
+        self.stamps[key].append((img.stamp_ns, log_time))
+        if self.want is not None:
+            self.want(t.topic, frame_id, img)
+            return
+        if self.pixels != "all":
+            return
+        dec = self.frames.get(key)
+        if dec is None:
+            dec = self.frames[key] = Decimator(self.max_frames)
+        self.depth_seen[frame_id].add(img.stamp_ns)
+        if not dec.wants():
+            dec.offer(None)
+            self.confidence[frame_id].pop(img.stamp_ns, None)
+            return
+        try:
+            depth = depth_array(img, clean=False)
+        except ValueError as exc:
+            t.bad_messages += 1
+            self.warn_once(f"px:{t.topic}", f"topic {t.topic}: camera '{camera_name(frame_id)}': {exc}; such frames are skipped")
+            return
+        self.depth_kept[frame_id].add(img.stamp_ns)
+        if dec.offer({"stamp": img.stamp_ns, "log_time": log_time, "depth": depth}):
+            kept = {it["stamp"] for d in self.frames.values() for it in d.items}
+            self.depth_kept[frame_id] &= kept
+            conf = self.confidence[frame_id]
+            for stamp in [st for st in conf if st in self.depth_seen[frame_id] and st not in self.depth_kept[frame_id]]:
+                del conf[stamp]
+
+    # -- views ----------------------------------------------------------------------------
+
+    def depth_topics(self) -> list[Topic]:
+        return [t for t in self.topics.values() if t.role == "depth"]
+
+    def found_text(self, limit: int = 10) -> str:
+        parts = []
+        for t in sorted(self.topics.values(), key=lambda x: -x.count):
+            what = t.schema or "no schema"
+            if t.encoding:
+                what += f" {t.encoding}"
+            parts.append(f"{t.topic} ({what}, {t.count})")
+        return list_text(parts, limit) if parts else "no messages"

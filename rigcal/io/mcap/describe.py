@@ -1,0 +1,113 @@
+"""describe_mcap: what an MCAP file holds and what rigcal can use of it (``rigcal inspect``)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from .cameras import camera_names
+from .checks import DEPTH_TYPES, is_ros1, ros1_error
+from .collect import Pass
+from .container import open_mcap
+from .text import natural_key
+from .tf import TfGraph, unreachable
+from .window import Window
+
+
+def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
+    """What an MCAP file holds and what rigcal can use of it (for ``rigcal inspect``); never raises on content.
+
+    Decodes only the first message of each image and camera-info topic (and the
+    transforms), so it is quick on long recordings. Keys: path, size_bytes,
+    profile, library, dialect, summary, health (warnings about the container),
+    start_ns, end_ns, duration_s, messages, topics (topic, schema, message_encoding,
+    count, role, encoding, frame_id, note), cameras (name, frame_id, depth_topic,
+    encoding, width, height, frames, camera_info_topic, confidence_topic,
+    tf_path), tf_frames, world_frame, missing (what stops read_mcap or limits
+    it), usable (bool).
+    """
+    path = Path(path)
+    world_frame = world_frame.lstrip("/")
+    with open_mcap(path) as box:
+        p = Pass(box, Window(None, None, "all"), "first").run()
+        health = box.health_notes() + box.warnings
+        topics = [
+            {
+                "topic": t.topic,
+                "schema": t.schema,
+                "schema_encoding": t.schema_encoding,
+                "message_encoding": t.message_encoding,
+                "count": t.count,
+                "role": t.role,
+                "encoding": t.encoding,
+                "frame_id": t.frame_id,
+                "note": t.note,
+            }
+            for t in sorted(p.topics.values(), key=lambda x: x.topic)
+        ]
+        encodings = {t.message_encoding for t in p.topics.values()}
+        dialect = (
+            "ros1" if is_ros1(box, p)
+            else "ros2+foxglove" if {"cdr", "protobuf"} <= encodings
+            else "ros2" if "cdr" in encodings
+            else "foxglove" if "protobuf" in encodings
+            else "unknown"
+        )
+        missing: list[str] = []
+        cameras = []
+        if dialect == "ros1":
+            missing.append(ros1_error(box, p).message)
+        depth = p.depth_topics()
+        if dialect != "ros1" and not depth:
+            missing.append(f"no depth image topics ({DEPTH_TYPES})")
+        if dialect != "ros1":
+            missing += [f"topic {t.topic} cannot be read: {t.note}" for t in p.topics.values() if t.role == "unsupported" and t.note]
+        graph = TfGraph(p, None, None)
+        names = camera_names(sorted({t.frame_id.lstrip("/") for t in depth if t.frame_id}))
+        info_by_frame = defaultdict(list)
+        for i in p.infos:
+            info_by_frame[i.frame_id.lstrip("/")].append(i.topic)
+        conf_by_frame = {t.frame_id.lstrip("/"): t.topic for t in p.topics.values() if t.role == "confidence" and t.frame_id}
+        for t in sorted(depth, key=lambda x: natural_key(names.get((x.frame_id or "").lstrip("/"), x.topic))):
+            fid = (t.frame_id or "").lstrip("/")
+            name = names.get(fid, fid)
+            infos = sorted(set(info_by_frame.get(fid, [])))
+            reach = graph.lookup(world_frame, fid) is not None
+            if not infos:
+                missing.append(f"camera '{name}': no CameraInfo with frame_id '{fid}'")
+            if not reach:
+                missing.append(f"camera '{name}': {unreachable(graph, world_frame, fid, name, path).message}")
+            cameras.append(
+                {
+                    "name": name,
+                    "frame_id": fid,
+                    "depth_topic": t.topic,
+                    "encoding": t.encoding,
+                    "width": t.width,
+                    "height": t.height,
+                    "frames": t.count,
+                    "camera_info_topic": infos[0] if infos else None,
+                    "confidence_topic": conf_by_frame.get(fid),
+                    "tf_path": reach,
+                }
+            )
+        return {
+            "path": str(path),
+            "size_bytes": box.layout.size,
+            "profile": box.profile,
+            "library": box.header.library,
+            "dialect": dialect,
+            "summary": bool(box.layout.summary_start),
+            "health": health,
+            "start_ns": box.start_ns,
+            "end_ns": box.end_ns,
+            "duration_s": None if box.start_ns is None else (box.end_ns - box.start_ns) / 1e9,
+            "messages": box.messages_read,
+            "chunks": {"read": box.chunks_read, "unreadable": box.chunks_bad},
+            "topics": topics,
+            "cameras": cameras,
+            "tf_frames": graph.frames,
+            "world_frame": world_frame,
+            "missing": missing,
+            "usable": not missing and bool(cameras),
+        }

@@ -1,0 +1,123 @@
+"""Replay a recording in time windows and check that a calibration holds in each.
+
+Each window's depth is pooled on its own and validated (:mod:`rigcal.validate`):
+per camera and window, the floor tilt and height in the calibrated world and
+the correction the data asks for. A camera has moved when the correction
+exceeds the tolerance from some window on; the first such window gives when,
+the last gives by how much.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .io.atomic import write_text
+from .io.calibration import Calibration
+from .io.mcap import describe_mcap, read_mcap
+from .validate import Tolerances, validate
+
+
+@dataclass
+class Replay:
+    holds: bool
+    windows: list[dict[str, Any]]  # per window: start_s, end_s, cameras {name: figures}
+    moved: dict[str, dict[str, Any]]  # camera -> {"since_s", "rotation_deg", "translation_mm", "why"}
+    warnings: list[str]
+
+    def to_json(self) -> dict:
+        return {
+            "format": "rigcal.validation",
+            "version": 1,
+            "verdict": "holds" if self.holds else "moved",
+            "moved": self.moved,
+            "windows": self.windows,
+            "warnings": self.warnings,
+        }
+
+
+def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:
+    """Consecutive windows covering the recording: ``count`` of them, or each ``window_s`` long."""
+    if window_s:
+        count = max(1, int(duration_s // window_s))
+    step = duration_s / count
+    return [(i * step, duration_s if i == count - 1 else (i + 1) * step) for i in range(count)]
+
+
+def replay_validate(
+    path: str | Path,
+    calibration: Calibration,
+    *,
+    windows: int = 4,
+    window_s: float | None = None,
+    world_frame: str = "map",
+    tolerances: Tolerances | None = None,
+    stage: str = "icp",
+    progress=None,
+) -> Replay:
+    info = describe_mcap(path, world_frame=world_frame)
+    duration = float(info["duration_s"] or 0.0)
+    # Small epsilon so the last frame falls inside the last window.
+    spans = time_windows(duration + 1e-6, window_s, windows)
+    results, warnings = [], []
+    for i, (start, end) in enumerate(spans):
+        if progress:
+            progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
+        dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False)
+        warnings += [w for w in dataset.warnings if w not in warnings]
+        v = validate(dataset, calibration, tolerances, stage=stage)
+        warnings += [w for w in v.warnings if w not in warnings]
+        results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
+
+    moved: dict[str, dict[str, Any]] = {}
+    for name in calibration.world_from_sensor:
+        flags = [not w["cameras"].get(name, {}).get("holds", True) for w in results]
+        # Moved from the first window on which every later window agrees (a knock stays).
+        since = next((k for k in range(len(flags)) if all(flags[k:])), None)
+        if since is not None:
+            last = results[-1]["cameras"][name]
+            moved[name] = {
+                "since_s": results[since]["start_s"],
+                "rotation_deg": last["correction_rotation_deg"],
+                "translation_mm": last["correction_translation_mm"],
+                "why": last["why"],
+            }
+    others = [n for n in calibration.world_from_sensor if n != calibration.reference]
+    if others and set(others) <= set(moved):
+        warnings.append(
+            f"every camera except the reference '{calibration.reference}' appears to have moved: "
+            "more likely the reference camera itself moved"
+        )
+    return Replay(not moved, results, moved, warnings)
+
+
+def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
+    """Correction (mm) of every camera over time: flat near zero while the calibration holds."""
+    from .report import PALETTE
+
+    names = list(replay.windows[0]["cameras"]) if replay.windows else []
+    t_max = max((w["end_s"] for w in replay.windows), default=1.0) or 1.0
+    y_max = max([10.0] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])
+    x = lambda t: 50 + (width - 70) * t / t_max  # noqa: E731
+    y = lambda v: height - 30 - (height - 50) * v / y_max  # noqa: E731
+    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{width}' height='{height}' font-family='sans-serif' font-size='11'>",
+             f"<line x1='50' y1='{y(0)}' x2='{width - 20}' y2='{y(0)}' stroke='#999'/>",
+             f"<text x='5' y='{y(y_max) + 4}'>{y_max:.0f} mm</text><text x='5' y='{y(0) + 4}'>0</text>",
+             f"<text x='{width / 2 - 40}' y='{height - 8}'>time (s) → {t_max:.1f}</text>"]
+    for i, name in enumerate(names):
+        colour = PALETTE[i % len(PALETTE)]
+        pts = " ".join(f"{x((w['start_s'] + w['end_s']) / 2):.1f},{y(w['cameras'][name]['correction_translation_mm']):.1f}" for w in replay.windows)
+        parts.append(f"<polyline points='{pts}' fill='none' stroke='{colour}' stroke-width='2'/>")
+        parts.append(f"<text x='{width - 80}' y='{20 + 14 * i}' fill='{colour}'>{name}</text>")
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def write_replay(outdir: str | Path, replay: Replay) -> dict[str, Path]:
+    outdir = Path(outdir)
+    return {
+        "validation": write_text(outdir / "validation.json", json.dumps(replay.to_json(), indent=2) + "\n"),
+        "plot": write_text(outdir / "validation.svg", replay_svg(replay)),
+    }

@@ -1,0 +1,584 @@
+"""MCAP recordings: ROS 2 and Foxglove round trips, tf chaining, time windows, knocks, export,
+one-line errors for bad files, and the real recordings in ../shared/realdata/mcap."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from rigcal import poses
+from rigcal.errors import InputError
+from rigcal.io import read_dataset
+from rigcal.io.hdf5 import read_depth_file, write_depth_file
+from rigcal.io.mcap import (
+    camera_name,
+    describe_mcap,
+    export_mcap,
+    is_mcap,
+    iter_frame_sets,
+    knock_pose,
+    read_mcap,
+    rigcal_from_ros,
+    ros_from_rigcal,
+    write_scene_mcap,
+)
+from rigcal.io.mcap.container import Container
+from rigcal.io.mcap.schemas import MSGDEFS
+from rigcal.io.mcap.tf import RIGCAL_FROM_ROS
+from rigcal.io.mcap.writer import LATENCY_NS
+from rigcal.pooling import pool_confidence, pool_median
+from rigcal.synth import SynthConfig, generate
+
+REALDATA = Path(__file__).parents[1].parent / "shared" / "realdata" / "mcap"
+OUSTER = REALDATA / "pointcloudset_ouster_os1" / "ouster_os1_ros1.mcap"
+CDR_TEST = REALDATA / "rosbag2_cdr_test" / "cdr_test_0.mcap"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate(SynthConfig(scene="furnished", cameras=3, width=320, height=180, frames=4, seed=1))
+
+
+@pytest.fixture(scope="module")
+def scene6():
+    return generate(SynthConfig(scene="furnished", cameras=2, width=160, height=90, frames=6, seed=2))
+
+
+@pytest.fixture(scope="module")
+def ros2_file(scene, tmp_path_factory):
+    path = tmp_path_factory.mktemp("mcap") / "scene.mcap"
+    meta = write_scene_mcap(scene, path)
+    return path, meta
+
+
+def assert_same_rig(ds, scene, atol=1e-9):
+    assert ds.rig.names == scene.initial.names
+    for name in scene.initial.names:
+        assert ds.rig.sensors[name].intrinsics == scene.initial.sensors[name].intrinsics
+        np.testing.assert_allclose(ds.rig.world_from_camera[name], scene.initial.world_from_camera[name], atol=atol, rtol=0)
+        assert ds.has_initial_pose[name]
+
+
+# --- round trips ------------------------------------------------------------------------
+
+
+def test_ros2_round_trip_matches_hdf5_path(scene, ros2_file, tmp_path):
+    path, meta = ros2_file
+    ds = read_mcap(path)
+    assert ds.warnings == []
+    assert ds.rig.reference == "cam0"
+    assert_same_rig(ds, scene)
+    # The HDF5 path pools the same raw frames: results must be identical.
+    h5 = write_depth_file(tmp_path / "scene.h5", scene.initial, scene.observations, scene.raw_frames, write_pooled=False)
+    ref = read_depth_file(h5)
+    for name in scene.initial.names:
+        obs, raw = ds.observations[name], scene.raw_frames[name]
+        np.testing.assert_array_equal(obs.depth, ref.observations[name].depth)
+        np.testing.assert_array_equal(obs.depth, pool_median(raw["depth_map"]))
+        np.testing.assert_array_equal(obs.confidence, ref.observations[name].confidence)
+        assert obs.frame_count == 4
+        np.testing.assert_array_equal(obs.timestamps_ns, raw["timestamp_ns"])
+    assert ds.meta["mcap"]["frame_ids"] == {n: f"{n}_optical_frame" for n in scene.initial.names}
+    assert meta["cameras"]["cam1"]["depth_topic"] == "/cam1/depth/depth_registered"
+
+
+def test_read_dataset_dispatches_mcap_with_options(ros2_file):
+    path, _ = ros2_file
+    ds = read_dataset(path, reference="cam2", max_frames=2)
+    assert ds.rig.reference == "cam2"
+    assert all(o.frame_count == 2 for o in ds.observations.values())
+    assert any("pooled 2 spread evenly" in w for w in ds.warnings)
+
+
+def test_max_frames_spreads_frames_and_keeps_their_confidence(scene, ros2_file):
+    path, _ = ros2_file
+    ds = read_mcap(path, max_frames=2)
+    for name in scene.initial.names:
+        raw = scene.raw_frames[name]
+        pick = [0, 2]  # evenly spread over the 4 frames
+        np.testing.assert_array_equal(ds.observations[name].timestamps_ns, raw["timestamp_ns"][pick])
+        np.testing.assert_array_equal(ds.observations[name].depth, pool_median(raw["depth_map"][pick]))
+        np.testing.assert_array_equal(ds.observations[name].confidence, pool_confidence(raw["confidence_map"][pick], raw["depth_map"][pick]))
+    assert ds.meta["mcap"]["frames_in_window"] == {n: 4 for n in scene.initial.names}
+
+
+def test_rep103_mapping_written_to_tf_is_z_up(scene, ros2_file):
+    """The tf in the file is Z-up: ROS z is rigcal's height, ROS y is rigcal's -z."""
+    path, _ = ros2_file
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        (msg,) = [m for _, _, _, m in reader.iter_decoded_messages(topics=["/tf_static"])]
+    by_child = {t.child_frame_id: t for t in msg.transforms}
+    assert set(by_child) == {f"{n}_optical_frame" for n in scene.initial.names}
+    for name in scene.initial.names:
+        t = by_child[f"{name}_optical_frame"]
+        assert t.header.frame_id == "map"
+        x, y, z = scene.initial.world_from_camera[name][:3, 3]
+        tr = t.transform.translation
+        np.testing.assert_allclose([tr.x, tr.y, tr.z], [x, -z, y], atol=1e-12)
+        q = t.transform.rotation
+        rot = poses.matrix_from_quat_xyzw([q.x, q.y, q.z, q.w])
+        assert rot[2, 2] < -0.3  # the optical axis points down in the Z-up world: cameras look at the floor
+    assert np.allclose(RIGCAL_FROM_ROS[:3, :3] @ [0, 0, 1], [0, 1, 0])  # ROS up is rigcal up
+    pose = scene.initial.world_from_camera["cam1"]
+    np.testing.assert_allclose(rigcal_from_ros(ros_from_rigcal(pose)), pose, atol=1e-15)
+
+
+def test_16uc1_millimetres(scene, tmp_path):
+    path = tmp_path / "mm.mcap"
+    write_scene_mcap(scene, path, depth_encoding="16UC1", confidence=False)
+    ds = read_mcap(path)
+    assert_same_rig(ds, scene)
+    for name in scene.initial.names:
+        frames = scene.raw_frames[name]["depth_map"]
+        mm = np.where(np.isfinite(frames), np.rint(frames * 1000.0), 0.0).astype(np.uint16)
+        expected = pool_median(np.where(mm > 0, mm.astype(np.float32) * np.float32(1e-3), np.nan))
+        np.testing.assert_allclose(ds.observations[name].depth, expected, rtol=1e-6)
+        both = np.isfinite(expected)
+        assert np.nanmax(np.abs(ds.observations[name].depth - pool_median(frames))[both]) <= 0.5e-3 + 1e-6
+        assert ds.observations[name].confidence is None
+
+
+@pytest.mark.parametrize("layout", ["chain", "inverted"])
+def test_tf_chain_through_base_link_both_directions(scene, tmp_path, layout):
+    """map → base_link → camera, and base_link as the root with map below it (an edge walked backwards)."""
+    path = tmp_path / f"{layout}.mcap"
+    write_scene_mcap(scene, path, tf_layout=layout)
+    ds = read_mcap(path)
+    assert "base_link" in ds.meta["mcap"]["tf_frames"]
+    assert_same_rig(ds, scene)
+
+
+def test_dynamic_tf_topic(scene, tmp_path):
+    path = tmp_path / "tf.mcap"
+    write_scene_mcap(scene, path, tf_topic="/tf", tf_layout="chain")
+    ds = read_mcap(path)
+    assert_same_rig(ds, scene)
+    assert ds.warnings == []
+
+
+def test_foxglove_round_trip(scene, tmp_path):
+    pytest.importorskip("foxglove_schemas_protobuf")
+    path = tmp_path / "fox.mcap"
+    write_scene_mcap(scene, path, dialect="foxglove")
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert {s.name for s in summary.schemas.values()} == {"foxglove.RawImage", "foxglove.CameraCalibration", "foxglove.FrameTransforms"}
+    ds = read_mcap(path)
+    assert ds.warnings == []
+    assert_same_rig(ds, scene)
+    for name in scene.initial.names:
+        raw = scene.raw_frames[name]
+        np.testing.assert_array_equal(ds.observations[name].depth, pool_median(raw["depth_map"]))
+        np.testing.assert_array_equal(ds.observations[name].confidence, pool_confidence(raw["confidence_map"], raw["depth_map"]))
+    assert describe_mcap(path)["dialect"] == "foxglove"
+
+
+# --- time ---------------------------------------------------------------------------------
+
+
+def test_time_window_selects_frames(scene6, tmp_path):
+    path = tmp_path / "w.mcap"
+    meta = write_scene_mcap(scene6, path)
+    rec = meta["recording_start_ns"]
+    period = scene6.meta["frame_period_ns"]
+    ref0 = scene6.raw_frames["cam0"]["timestamp_ns"][0] + LATENCY_NS
+    lo, hi = ref0 + 0.5 * period, ref0 + 3.5 * period  # frames 1, 2, 3 of every camera (offsets are a few ms)
+    ds = read_mcap(path, start=(lo - rec) / 1e9, end=(hi - rec) / 1e9)
+    for name in scene6.initial.names:
+        raw = scene6.raw_frames[name]
+        assert ds.observations[name].frame_count == 3
+        np.testing.assert_array_equal(ds.observations[name].timestamps_ns, raw["timestamp_ns"][1:4])
+        np.testing.assert_array_equal(ds.observations[name].depth, pool_median(raw["depth_map"][1:4]))
+    absolute = read_mcap(path, start=int(lo), end=int(hi))  # ints >= 1e15 are absolute ns
+    for name in scene6.initial.names:
+        np.testing.assert_array_equal(absolute.observations[name].timestamps_ns, ds.observations[name].timestamps_ns)
+    with pytest.raises(InputError, match=r"no depth frames in the time window 10\.00 s–11\.00 s \(the recording spans 0\.00–0\.3"):
+        read_mcap(path, start=10.0, end=11.0)
+    with pytest.raises(InputError, match="ends before it starts"):
+        read_mcap(path, start=0.3, end=0.1)
+
+
+def test_iter_frame_sets_groups_by_nearest_stamp(scene, ros2_file):
+    path, _ = ros2_file
+    sets = list(iter_frame_sets(path))
+    stamps = scene.raw_frames["cam0"]["timestamp_ns"]
+    assert [s.time_ns for s in sets] == list(stamps)
+    for k, (time_ns, depth) in enumerate(sets):
+        assert set(depth) == set(scene.initial.names)
+        for name, d in depth.items():
+            raw = scene.raw_frames[name]["depth_map"][k]
+            np.testing.assert_array_equal(d, np.where(np.isfinite(raw) & (raw > 0), raw, np.nan))
+    # The cameras are a few ms apart: a 1 µs tolerance groups nothing.
+    assert list(iter_frame_sets(path, sync_tolerance_ms=0.001)) == []
+    alone = list(iter_frame_sets(path, sync_tolerance_ms=0.001, complete_only=False, reference="cam1"))
+    assert len(alone) == 4 and all(set(s.depth) == {"cam1"} for s in alone)
+
+
+def test_unsynchronised_streams_warn(scene6, tmp_path):
+    path = tmp_path / "w.mcap"
+    write_scene_mcap(scene6, path)
+    ds = read_mcap(path, sync_tolerance_ms=0.001)
+    assert any("frames of 'cam0' have a 'cam1' frame within ±0.001 ms" in w for w in ds.warnings)
+
+
+# --- knocks -------------------------------------------------------------------------------
+
+
+def test_knock_is_recorded_and_geometrically_consistent(tmp_path):
+    scene = generate(SynthConfig(scene="noise-free", cameras=2, width=160, height=90, frames=6, seed=4))
+    path = tmp_path / "knock.mcap"
+    meta = write_scene_mcap(scene, path, knock_camera="cam1", knock_at=0.5, knock_yaw_deg=1.0, knock_translation_m=0.02)
+    knock = meta["knock"]
+    assert knock["camera"] == "cam1" and knock["method"] == "reprojection"
+    assert knock["frames_before"] == 3 and knock["frames_knocked"] == 3 and knock["first_frame"] == 3
+    before, after = np.array(knock["true_world_from_camera_before"]), np.array(knock["true_world_from_camera_after"])
+    delta = poses.invert(before) @ after
+    assert poses.rotation_angle_deg(delta[:3, :3]) == pytest.approx(1.0, abs=1e-9)
+    assert np.linalg.norm(after[:3, 3] - before[:3, 3]) == pytest.approx(0.02, abs=1e-12)
+    with open(path, "rb") as f:
+        stored = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert '"camera": "cam1"' in stored["rigcal.synthetic"]["knock"]
+
+    # Before the knock (read_mcap's clock): exactly the original frames.
+    pre = read_mcap(path, end=knock["time_s"] - 1e-4)
+    assert pre.observations["cam1"].frame_count == 3
+    np.testing.assert_array_equal(pre.observations["cam1"].depth, pool_median(scene.raw_frames["cam1"]["depth_map"][:3]))
+    # After: the depth a camera at the knocked pose sees. Its points, placed with the knocked
+    # pose, land on the surfaces the unknocked camera saw.
+    post = read_mcap(path, start=knock["time_s"])
+    assert post.observations["cam1"].frame_count == 3
+    intr = scene.truth.sensors["cam1"].intrinsics
+    knocked = post.observations["cam1"].depth
+    v, u = np.nonzero(np.isfinite(knocked))
+    z = knocked[v, u]
+    pts = np.column_stack([(u - intr.cx) / intr.fx * z, (v - intr.cy) / intr.fy * z, z])
+    old = poses.transform_points(poses.invert(before) @ after, pts)
+    uo, vo = np.rint(intr.fx * old[:, 0] / old[:, 2] + intr.cx).astype(int), np.rint(intr.fy * old[:, 1] / old[:, 2] + intr.cy).astype(int)
+    ok = (uo >= 0) & (uo < intr.width) & (vo >= 0) & (vo < intr.height)
+    truth_depth = scene.true_depth["cam1"][vo[ok], uo[ok]]
+    good = np.isfinite(truth_depth)
+    rel = np.abs(old[ok, 2][good] - truth_depth[good]) / truth_depth[good]
+    assert np.median(rel) < 2e-3  # nearest-pixel resampling only
+    assert np.mean(np.isfinite(knocked)) > 0.8 * np.mean(np.isfinite(scene.true_depth["cam1"]))
+    np.testing.assert_array_equal(post.observations["cam0"].depth, pool_median(scene.raw_frames["cam0"]["depth_map"][3:]))
+
+
+def test_knock_from_a_knocked_scene_is_taken_as_is(scene6, tmp_path):
+    class Knocked:  # stands in for a scene generated with cam0's true pose knocked
+        raw_frames = {n: {"depth_map": r["depth_map"] + 1.0} for n, r in scene6.raw_frames.items()}
+
+    meta = write_scene_mcap(scene6, tmp_path / "k.mcap", knock_camera="cam0", knock_at=0.0, knocked_scene=Knocked)
+    assert meta["knock"]["method"] == "knocked_scene" and meta["knock"]["frames_knocked"] == 6
+    ds = read_mcap(tmp_path / "k.mcap")
+    np.testing.assert_allclose(ds.observations["cam0"].depth, pool_median(scene6.raw_frames["cam0"]["depth_map"] + 1.0), rtol=1e-6)
+
+
+def test_knock_pose_turns_about_world_up():
+    pose = poses.make_pose(poses.so3_exp([0.3, 0.2, 0.1]), [1.0, 2.0, 3.0])
+    out = knock_pose(pose, 2.0, 0.05)
+    turn = out[:3, :3] @ pose[:3, :3].T
+    np.testing.assert_allclose(poses.so3_log(turn), poses.UP * np.radians(2.0), atol=1e-12)
+    step = out[:3, 3] - pose[:3, 3]
+    assert abs(step[1]) < 1e-12 and np.linalg.norm(step) == pytest.approx(0.05)
+
+
+# --- export -------------------------------------------------------------------------------
+
+
+def test_export_writes_tf_and_band_cloud_atomically(scene, tmp_path):
+    rng = np.random.default_rng(0)
+    band = {"cam0": rng.uniform(-2, 2, (50, 3)), "cam2": rng.uniform(-2, 2, (20, 3))}
+    out = export_mcap(tmp_path / "result.mcap", scene.truth, band, stamp_ns=123)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.mcap"]
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs = {ch.topic: m for _, ch, _, m in reader.iter_decoded_messages()}
+    assert set(msgs) == {"/tf_static", "/rigcal/band"}
+    for t in msgs["/tf_static"].transforms:
+        assert t.header.frame_id == "map"
+        name = camera_name(t.child_frame_id)
+        tr, q = t.transform.translation, t.transform.rotation
+        ros = poses.make_pose(poses.matrix_from_quat_xyzw([q.x, q.y, q.z, q.w]), [tr.x, tr.y, tr.z])
+        np.testing.assert_allclose(rigcal_from_ros(ros), scene.truth.world_from_camera[name], atol=1e-12)
+    cloud = msgs["/rigcal/band"]
+    assert cloud.header.frame_id == "map" and cloud.width == 70
+    assert [f.name for f in cloud.fields] == ["x", "y", "z", "camera"]
+    pts = np.frombuffer(cloud.data, dtype=np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("camera", "<f4")]))
+    xyz = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(float)
+    back = xyz @ RIGCAL_FROM_ROS[:3, :3].T  # Z-up in the file, rigcal Y-up here
+    np.testing.assert_allclose(back, np.concatenate([band["cam0"], band["cam2"]]), atol=1e-6)
+    assert sorted(set(pts["camera"])) == [0.0, 2.0]
+    # The exported tf reads back as the rig's extrinsics (with a depth-less file, through the tf part only).
+    with pytest.raises(InputError, match="no depth image topics"):
+        read_mcap(out)
+
+
+# --- bad or unusable recordings -----------------------------------------------------------
+
+
+def test_truncated_file_is_salvaged_with_a_warning(scene, tmp_path):
+    full = tmp_path / "full.mcap"
+    write_scene_mcap(scene, full, chunk_size=256 * 1024, compression="")
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(0.9 * len(data))])
+    with pytest.raises(Exception):  # what the mcap seeking reader does with it
+        with open(cut, "rb") as f:
+            list(make_reader(f).iter_messages())
+    ds = read_mcap(cut)
+    (note,) = [w for w in ds.warnings if w.startswith("truncated")]
+    assert "% into chunk" in note and "salvaged what came before: read" in note and "complete chunk(s)" in note
+    assert "no footer or summary" in note
+    counts = [ds.observations[n].frame_count for n in ds.rig.names]
+    assert sum(counts) < 12 and min(counts) >= 3
+    assert_same_rig(ds, scene)  # /tf_static is at the start
+
+
+def test_file_cut_in_the_summary_keeps_all_data(ros2_file, tmp_path):
+    path, _ = ros2_file
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:-30])
+    ds = read_mcap(cut)
+    assert any(w.startswith("truncated after the data section") and "only the index is lost" in w for w in ds.warnings)
+    assert all(o.frame_count == 4 for o in ds.observations.values())
+
+
+def test_truncated_before_any_depth_says_so(scene, tmp_path):
+    full = tmp_path / "full.mcap"
+    write_scene_mcap(scene, full, chunk_size=64 * 1024 * 1024, compression="")
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[:5000])
+    with pytest.raises(InputError) as err:
+        read_mcap(cut)
+    assert "no depth image topics" in str(err.value) and "(the file is truncated: it ends <1 % into chunk 1 (at byte 5000;" in str(err.value)
+
+
+def _chunk_offsets(path: Path) -> list[int]:
+    with Container(path) as box:
+        return [r.offset - 9 for r in box.layout.records if r.opcode == 0x06 and not box._after_data(r)]
+
+
+def test_damaged_record_framing_resumes_from_the_chunk_index(scene, tmp_path):
+    path = tmp_path / "full.mcap"
+    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
+    at = _chunk_offsets(path)[2]
+    data = bytearray(path.read_bytes())
+    data[at : at + 12] = bytes(12)  # opcode and length of the third chunk
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    ds = read_mcap(bad)
+    (note,) = ds.warnings
+    assert note.startswith(f"damaged: the record framing breaks at byte {at} although the footer is intact; resumed at the ")
+    assert all(o.frame_count == 4 for o in ds.observations.values())  # nothing was lost after all
+    assert_same_rig(ds, scene)
+
+
+def test_damaged_chunk_that_defined_channels_loses_only_its_own_messages(scene, tmp_path):
+    path = tmp_path / "full.mcap"
+    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
+    with Container(path) as box:
+        second = [r for r in box.layout.records if r.opcode == 0x06][1]
+    data = bytearray(path.read_bytes())
+    mid = second.offset + second.length // 2
+    data[mid : mid + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    ds = read_mcap(bad)
+    assert len(ds.warnings) == 1 and "fails its CRC check: skipped" in ds.warnings[0]
+    counts = sorted(o.frame_count for o in ds.observations.values())
+    assert counts == [3, 4, 4]  # the camera whose channels that chunk introduced keeps its later frames
+
+
+def _strip_summary(src: Path, dst: Path) -> None:
+    """Copy an MCAP up to its DataEnd record and close it with a footer that has no summary."""
+    data = src.read_bytes()
+    pos = 8
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        pos += 9 + length
+        if opcode == 0x0F:  # DataEnd
+            break
+    footer = struct.pack("<BQQQI", 0x02, 20, 0, 0, 0)
+    dst.write_bytes(data[:pos] + footer + data[:8])
+
+
+def test_no_summary_section_is_read_with_a_warning(ros2_file, scene, tmp_path):
+    path, _ = ros2_file
+    bare = tmp_path / "bare.mcap"
+    _strip_summary(path, bare)
+    ds = read_mcap(bare)
+    assert ds.warnings == ["has no summary section (no index or statistics): read sequentially"]
+    assert_same_rig(ds, scene)
+    assert describe_mcap(bare)["summary"] is False
+
+
+def test_corrupt_chunk_is_skipped(scene, tmp_path):
+    path = tmp_path / "c.mcap"
+    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    ds = read_mcap(bad)
+    assert any("fails its CRC check: skipped" in w for w in ds.warnings)
+
+
+def test_no_camera_info(scene, tmp_path):
+    path = tmp_path / "noinfo.mcap"
+    write_scene_mcap(scene, path, skip_camera_info={"cam1"})
+    with pytest.raises(InputError) as err:
+        read_mcap(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: camera 'cam1': depth images on /cam1/depth/depth_registered (frame 'cam1_optical_frame')")
+    assert "no CameraInfo with that frame_id; CameraInfo found only for frame(s) cam0_optical_frame, cam2_optical_frame" in msg
+    assert "camera 'cam1': no CameraInfo with frame_id 'cam1_optical_frame'" in describe_mcap(path)["missing"]
+
+
+def test_unreachable_camera_frame(scene, tmp_path):
+    path = tmp_path / "notf.mcap"
+    write_scene_mcap(scene, path, skip_tf={"cam2"}, tf_layout="chain")
+    with pytest.raises(InputError) as err:
+        read_mcap(path)
+    assert str(err.value) == (
+        f"{path}: camera 'cam2': tf: no path from world frame 'map' to camera frame 'cam2_optical_frame'; "
+        "'map' connects to base_link, cam0_optical_frame, cam1_optical_frame; "
+        "tf knows: base_link, cam0_optical_frame, cam1_optical_frame, map"
+    )
+    ds = read_mcap(path, require_tf=False)  # e.g. with --init: the pose comes from elsewhere
+    assert ds.has_initial_pose == {"cam0": True, "cam1": True, "cam2": False}
+    assert any("no initial extrinsic" in w for w in ds.warnings)
+
+
+def test_unknown_world_frame(ros2_file):
+    path, _ = ros2_file
+    with pytest.raises(InputError) as err:
+        read_mcap(path, world_frame="odom")
+    assert str(err.value) == (
+        f"{path}: tf: world frame 'odom' is not in tf (tf knows: cam0_optical_frame, cam1_optical_frame, cam2_optical_frame, map); "
+        "frames connected to 'cam0_optical_frame': cam1_optical_frame, cam2_optical_frame, map (choose the world with --world-frame)"
+    )
+
+
+def test_no_depth_topics(tmp_path):
+    from mcap_ros2.writer import Writer
+
+    path = tmp_path / "rgb.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        image = w.register_msgdef("sensor_msgs/msg/Image", MSGDEFS["sensor_msgs/msg/Image"])
+        msg = {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "cam_optical_frame"}, "height": 2, "width": 2,
+               "encoding": "bgra8", "is_bigendian": 0, "step": 8, "data": bytes(16)}
+        w.write_message("/cam/rgb", image, msg, log_time=1, publish_time=1)
+        w.finish()
+    with pytest.raises(InputError) as err:
+        read_mcap(path)
+    assert str(err.value) == (
+        f"{path}: no depth image topics (sensor_msgs/msg/Image 32FC1/16UC1 or foxglove.RawImage); "
+        "found: /cam/rgb (sensor_msgs/msg/Image bgra8, 1)"
+    )
+
+
+def _ros1_image(encoding: str, width: int = 2, height: int = 2) -> bytes:
+    def string(s: str) -> bytes:
+        return struct.pack("<I", len(s)) + s.encode()
+
+    data = bytes(width * height * 2)
+    return (struct.pack("<III", 0, 1, 0) + string("cam") + struct.pack("<II", height, width) + string(encoding)
+            + struct.pack("<BI", 0, width * 2) + struct.pack("<I", len(data)) + data)
+
+
+def test_ros1_profile_is_refused(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "ros1.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros1", library="test")
+        sid = w.register_schema("sensor_msgs/Image", "ros1msg", b"Header header\nuint32 height\n")
+        cid = w.register_channel("/camera/depth/image", "ros1", sid)
+        w.add_message(cid, log_time=1, data=_ros1_image("16UC1"), publish_time=1)
+        w.finish()
+    with pytest.raises(InputError) as err:
+        read_mcap(path)
+    msg = str(err.value)
+    assert msg.startswith(f"{path}: ROS 1 recording (profile ros1, ros1msg schemas) is not supported")
+    assert "rosbags-convert --src in.bag --dst out --dst-storage mcap" in msg
+    assert msg.endswith("found: /camera/depth/image (sensor_msgs/Image 16UC1, 1)")
+
+
+def test_not_an_mcap_file(tmp_path):
+    path = tmp_path / "x.mcap"
+    path.write_bytes(b"\x89MCAP0\r\nnot really")
+    with pytest.raises(InputError, match="not a valid MCAP file|truncated"):
+        read_mcap(path)
+    other = tmp_path / "y.mcap"
+    other.write_bytes(b"hello world")
+    with pytest.raises(InputError, match="not an MCAP file"):
+        read_mcap(other)
+    with pytest.raises(InputError, match="no such file"):
+        read_mcap(tmp_path / "missing.mcap")
+    assert is_mcap(path) and not is_mcap(other) and not is_mcap(tmp_path / "missing.mcap")
+
+
+def test_describe_synthetic(ros2_file):
+    path, _ = ros2_file
+    d = describe_mcap(path)
+    assert d["profile"] == "ros2" and d["dialect"] == "ros2" and d["usable"] and d["missing"] == []
+    assert [c["name"] for c in d["cameras"]] == ["cam0", "cam1", "cam2"]
+    cam = d["cameras"][0]
+    assert cam["encoding"] == "32FC1" and (cam["width"], cam["height"]) == (320, 180) and cam["frames"] == 4
+    assert cam["camera_info_topic"] == "/cam0/depth/camera_info" and cam["confidence_topic"] == "/cam0/confidence/confidence_map"
+    roles = {t["topic"]: t["role"] for t in d["topics"]}
+    assert roles["/tf_static"] == "tf" and roles["/cam0/confidence/confidence_map"] == "confidence"
+
+
+# --- real recordings ----------------------------------------------------------------------
+
+
+def _same_messages_as_mcap_reader(path: Path) -> int:
+    """rigcal's own non-seeking walk yields exactly what the mcap library's reader yields."""
+    with open(path, "rb") as f:
+        theirs = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    with Container(path) as box:
+        ours = [(ch.topic, m.log_time, m.data) for _, ch, m in box.messages()]
+    assert ours == theirs
+    return len(ours)
+
+
+@pytest.mark.skipif(not OUSTER.exists(), reason="../shared/realdata is not available")
+def test_real_ros1_ouster_recording():
+    with pytest.raises(InputError) as err:
+        read_mcap(OUSTER)
+    msg = str(err.value)
+    assert "ROS 1 recording (profile ros1, ros1msg schemas) is not supported" in msg
+    assert "it has no depth camera anyway (its images are /img_node/range_image (mono8)" in msg
+    assert "/os1_cloud_node/points (sensor_msgs/PointCloud2, 2)" in msg
+    assert "\n" not in msg
+    d = describe_mcap(OUSTER)
+    assert d["dialect"] == "ros1" and not d["usable"] and d["messages"] == 273
+    assert _same_messages_as_mcap_reader(OUSTER) == 273
+
+
+@pytest.mark.skipif(not CDR_TEST.exists(), reason="../shared/realdata is not available")
+def test_real_rosbag2_cdr_recording():
+    with pytest.raises(InputError) as err:
+        read_mcap(CDR_TEST)
+    assert str(err.value).endswith(
+        "no depth image topics (sensor_msgs/msg/Image 32FC1/16UC1 or foxglove.RawImage); "
+        "found: /array_topic (test_msgs/msg/Arrays, 4), /test_topic (test_msgs/msg/BasicTypes, 3)"
+    )
+    d = describe_mcap(CDR_TEST)
+    assert d["profile"] == "ros2" and d["dialect"] == "ros2" and d["health"] == []
+    assert _same_messages_as_mcap_reader(CDR_TEST) == 7
+    # The rosbag2 test messages decode with the same factory rigcal uses.
+    with open(CDR_TEST, "rb") as f:
+        decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    assert len(decoded) == 7
