@@ -11,6 +11,7 @@ demo: $(STAMP)
 	$(BIN)/rigcal demo
 
 test: $(STAMP)
+	@sh tools/ensure-chromium.sh
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -1,0 +1,61 @@
+"""report.html: self-contained, says what a person must check, and renders in a real browser."""
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rigcal
+from rigcal.pipeline import write_outputs
+from rigcal.rig import Dataset
+from rigcal.synth import SynthConfig, generate
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    scene = generate(SynthConfig(scene="furnished", width=480, height=270, frames=2, seed=5))
+    observations = dict(scene.observations)
+    observations["cam3"].depth = np.full_like(observations["cam3"].depth, np.nan)  # a camera that sees nothing
+    observations["cam3"].depth[:4, :4] = 2.0
+    result = rigcal.refine(Dataset(scene.initial, observations, Path("synthetic.h5")), stage="ground")
+    out = tmp_path_factory.mktemp("report")
+    return write_outputs(result, out)["report"], result
+
+
+def test_report_says_what_to_check(report):
+    path, result = report
+    html = path.read_text()
+    assert "cam3" in html and "could not be calibrated" in html
+    assert "sees no usable floor" in html  # the warning in plain words
+    for name in result.rig.names:
+        assert name in html
+    assert html.count("<svg") == 2  # before and after
+    assert rigcal.__version__ in html and "synthetic.h5" in html
+    assert "min_depth_m" in html  # the parameters
+    # Self-contained: nothing fetched from elsewhere.
+    assert not re.search(r"(src|href)\s*=\s*['\"]?(https?:|//)", html)
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed (make test installs it as root)")
+def test_report_renders_in_headless_chromium(report, tmp_path):
+    import open3d as o3d
+
+    path, _ = report
+    shot = tmp_path / "shot.png"
+    subprocess.run(
+        ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", f"--screenshot={shot}",
+         "--window-size=1200,2400", path.as_uri()],
+        check=True, capture_output=True, timeout=120,
+    )
+    image = np.asarray(o3d.io.read_image(str(shot)))[..., :3].astype(int)
+    assert image.shape[0] == 2400 and image.shape[1] == 1200
+    assert (image.std(axis=(0, 1)) > 10).all()  # not a blank page
+    # The top-down views drew every camera's colour (#1f77b4 blue, #d62728 red, #2ca02c green).
+    for rgb in ((0x1F, 0x77, 0xB4), (0xD6, 0x27, 0x28), (0x2C, 0xA0, 0x2C)):
+        close = np.all(np.abs(image - np.array(rgb)) < 40, axis=-1)
+        assert close.sum() > 30, rgb
+    # The verdict in red (#b42318) is visible.
+    assert np.all(np.abs(image - np.array((0xB4, 0x23, 0x18))) < 30, axis=-1).sum() > 50
