@@ -431,7 +431,8 @@ def version() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point: run the app, turning rigcal's errors into one line and an exit status."""
     try:
-        app(args=argv, prog_name="rigcal", standalone_mode=False)
+        # Without standalone mode click returns typer.Exit's code instead of raising it.
+        code = app(args=argv, prog_name="rigcal", standalone_mode=False)
     except (InputError, CalibrationError) as exc:
         console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
         return exc.exit_code
@@ -447,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
             exc.show()
             return exc.exit_code
         raise
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

@@ -17,7 +17,8 @@ from typing import Any
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import describe_mcap, read_mcap
-from .validate import Tolerances, validate
+from . import poses
+from .validate import Tolerances, pose_change, validate
 
 
 @dataclass
@@ -57,18 +58,27 @@ def replay_validate(
     stage: str = "icp",
     progress=None,
 ) -> Replay:
+    tol = tolerances or Tolerances()
     info = describe_mcap(path, world_frame=world_frame)
     duration = float(info["duration_s"] or 0.0)
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
-    results, warnings = [], []
+    results, warnings, corrections = [], [], []
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
         dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False)
         warnings += [w for w in dataset.warnings if w not in warnings]
-        v = validate(dataset, calibration, tolerances, stage=stage)
+        v = validate(dataset, calibration, tol, stage=stage)
         warnings += [w for w in v.warnings if w not in warnings]
+        corrections.append(v.corrections)
+        for name, entry in v.cameras.items():
+            # What moved since the first window: static depth bias cancels in this difference.
+            rot, trans = pose_change(poses.invert(corrections[0][name]) @ v.corrections[name])
+            entry["change_rotation_deg"], entry["change_translation_mm"] = round(rot, 4), round(trans, 2)
+            if rot > tol.change_rotation_deg or trans > tol.change_translation_mm:
+                entry["holds"] = False
+                entry["why"] = entry["why"] + [f"changed by {rot:.2f}° / {trans:.1f} mm since {spans[0][0]:.1f} s"]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
 
     moved: dict[str, dict[str, Any]] = {}

@@ -27,12 +27,20 @@ from .rig import Dataset
 
 
 class Tolerances(BaseModel):
-    """How far a camera may be from where the data puts it and still "hold"."""
+    """How far a camera may be from where the data puts it and still "hold".
 
-    rotation_deg: float = Field(0.25, description="largest correction of a camera's orientation")
-    translation_mm: float = Field(10.0, description="largest correction of a camera's position")
-    tilt_deg: float = Field(0.25, description="largest tilt of a camera's floor in the calibrated world")
+    The absolute limits allow for what the data itself cannot pin down (a
+    stereo camera's static depth bias moves a re-calibration by up to about
+    0.2° / 15 mm on the synthetic suite); the change limits apply to a replay,
+    where each window is compared with the first one and that bias cancels.
+    """
+
+    rotation_deg: float = Field(0.5, description="largest correction of a camera's orientation")
+    translation_mm: float = Field(25.0, description="largest correction of a camera's position")
+    tilt_deg: float = Field(0.3, description="largest tilt of a camera's floor in the calibrated world")
     height_mm: float = Field(10.0, description="largest height of a camera's floor above or below y = 0")
+    change_rotation_deg: float = Field(0.3, description="replay: largest change of the correction since the first window")
+    change_translation_mm: float = Field(12.0, description="replay: largest change of the correction since the first window")
 
 
 @dataclass
@@ -42,6 +50,7 @@ class Validation:
     pairs: list[dict[str, Any]]
     moved: list[str]
     warnings: list[str] = field(default_factory=list)
+    corrections: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # calibrated_from_refined per camera
 
     def to_json(self) -> dict:
         return {
@@ -93,7 +102,15 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
         for e in (icp.edges if icp else [])
     ]
     warnings = [w.message for w in result.warnings]
-    return Validation(not moved, cameras, pairs, moved, warnings)
+    corrections = {
+        n: poses.invert(result.initial_rig.world_from_camera[n]) @ result.rig.world_from_camera[n] for n in result.rig.names
+    }
+    return Validation(not moved, cameras, pairs, moved, warnings, corrections)
+
+
+def pose_change(a_from_b: np.ndarray) -> tuple[float, float]:
+    """Rotation (degrees) and translation (millimetres) of a relative pose."""
+    return poses.rotation_angle_deg(a_from_b[:3, :3]), 1000.0 * float(np.linalg.norm(a_from_b[:3, 3]))
 
 
 def write_validation(path: str | Path, validation: Validation) -> Path:

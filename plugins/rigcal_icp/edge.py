@@ -1,0 +1,188 @@
+"""One camera pair: coarse → fine → what it can see → accepted or rejected, and why.
+
+The pair's result is a world correction ``C`` moving the source camera's band
+onto the target's, restricted to the directions the pair observes, and the
+information of that correction for the pose graph. A pair is rejected (with
+the reason in words) when it matched too little, sees nothing, or moved far
+beyond what the initial calibration could be wrong by.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from rigcal import poses
+
+from .band import CameraBand
+from .coarse import CoarseInputs, CoarseResult, coarse_align
+from .config import IcpConfig
+from .correction import log_about, motion_of, project_about
+from .fine import FineResult, Level, match, refine
+from .information import AXES, Observability, bias_shift, edge_information
+from .overlap import Pair
+from .posegraph import Edge
+
+
+@dataclass
+class PairInputs:
+    """A camera prepared once for all of its pairs."""
+
+    band: CameraBand
+    levels: list[Level]
+    coarse: CoarseInputs
+
+
+@dataclass
+class PairOutcome:
+    pair: Pair
+    accepted: bool
+    reason: str | None
+    correction: np.ndarray  # world correction, source → target, observable part only
+    center: np.ndarray
+    information: np.ndarray
+    observability: Observability
+    coarse: CoarseResult | None
+    fine: FineResult
+    source_center: np.ndarray
+    seconds: float
+
+    def edge(self, world_from_source: np.ndarray, world_from_target: np.ndarray) -> Edge:
+        """The pose-graph edge: measured ``target_from_source`` with this pair's information."""
+        measurement = poses.invert(world_from_target) @ self.correction @ world_from_source
+        return Edge(self.pair.source, self.pair.target, measurement, self.information, self.center)
+
+    def to_json(self) -> dict:
+        m = self.fine.matches
+        obs = self.observability
+        rot_deg, disp_m = motion_of(self.correction, self.source_center)
+        xi = log_about(self.correction, self.center)
+        return {
+            "source": self.pair.source,
+            "target": self.pair.target,
+            "status": "accepted" if self.accepted else "rejected",
+            "reason": self.reason,
+            "fitness": round(m.fitness, 4),
+            "rmse_mm": round(1000.0 * m.rmse, 3),
+            "overlap": round(self.pair.overlap, 4),
+            "matched_fraction": round(m.overlap, 4),
+            "inliers": int(m.inlier.sum()),
+            "chi2": round(m.chi2, 4),
+            "observable": obs.seen,
+            "unobservable": [a for a in AXES if a not in obs.seen],
+            "eigenvalues": [float(f"{v:.4g}") for v in obs.eigenvalues],
+            "information_std": _std_json(self.information),
+            "axis_visibility": {a: round(float(v), 3) for a, v in zip(AXES, obs.axis_visibility)},
+            "correction": {
+                "rotation_deg": round(rot_deg, 5),
+                "translation_mm": round(1000.0 * disp_m, 3),
+                "about_overlap_deg": [round(float(v), 5) for v in np.degrees(xi[:3])],
+                "about_overlap_mm": [round(float(v), 3) for v in 1000.0 * xi[3:]],
+                "center_m": [round(float(v), 4) for v in self.center],
+            },
+            "coarse": None
+            if self.coarse is None
+            else {
+                "thresholds_m": [round(t, 4) for t in self.coarse.thresholds],
+                "used": self.coarse.used,
+                "pass_undone": self.coarse.rejected_pass,
+            },
+            "fine_iterations": self.fine.iterations,
+            "seconds": round(self.seconds, 3),
+        }
+
+
+def _std_json(info: np.ndarray) -> dict:
+    """Per-axis std implied by the edge information (None along unobserved axes)."""
+    cov = np.linalg.pinv(info, rcond=1e-12, hermitian=True)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    seen = np.diag(info) > 0
+    return {
+        "rotation_deg": [round(float(np.degrees(v)), 5) if ok else None for v, ok in zip(std[:3], seen[:3])],
+        "translation_mm": [round(float(1000 * v), 3) if ok else None for v, ok in zip(std[3:], seen[3:])],
+    }
+
+
+def overlap_center(source: Level, target: Level, transform: np.ndarray, reach: float) -> np.ndarray:
+    """Centroid of the source points that have a target point within ``reach``."""
+    pts = poses.transform_points(transform, source.cloud.points)
+    _, dist = target.index.nearest(pts)
+    near = dist < reach
+    return pts[near].mean(axis=0) if near.any() else pts.mean(axis=0)
+
+
+def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: IcpConfig) -> PairOutcome:
+    """Align ``source`` onto ``target`` and judge the result."""
+    started = time.perf_counter()
+    max_rot, max_disp = motion_bound(config, source.band.center, target.band.center)
+
+    def plausible(transform: np.ndarray) -> bool:
+        rot, disp = motion_of(transform, source.band.center)
+        return rot <= max_rot and disp <= max_disp
+
+    initial = np.eye(4)
+    coarse = None
+    if config.coarse.enabled:
+        coarse = coarse_align(source.coarse, target.coarse, config.coarse, plausible=plausible)
+        # Never start the fine stage from a coarse result that matches worse than no motion at all.
+        gate = config.fine.max_correspondence[0]
+        if alignment_score(source.levels[0], target.levels[0], coarse.transformation, gate, config) > alignment_score(
+            source.levels[0], target.levels[0], initial, gate, config
+        ):
+            initial = coarse.transformation
+        else:
+            coarse.used = False
+    center = overlap_center(source.levels[0], target.levels[0], initial, config.fine.max_correspondence[0])
+    fine = refine(source.levels, target.levels, initial, center, config.fine, config.edges)
+    obs = fine.observability
+    m = fine.matches
+    shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
+    info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
+    correction = project_about(fine.transformation, center, obs.projector)
+    reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
+
+    return PairOutcome(
+        pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
+    )
+
+
+def motion_bound(config: IcpConfig, source_center: np.ndarray, target_center: np.ndarray) -> tuple[float, float]:
+    """Largest plausible correction of a pair: rotation (degrees), displacement of the source camera (metres).
+
+    Both cameras are uncertain by the coarse section's initial uncertainty; the
+    target's rotation error also moves the source by its lever arm.
+    """
+    c, e = config.coarse, config.edges
+    baseline = float(np.linalg.norm(np.asarray(source_center) - np.asarray(target_center)))
+    max_rot = e.max_motion_factor * np.sqrt(2.0) * c.initial_rotation_deg
+    max_disp = e.max_motion_factor * (np.sqrt(2.0) * c.initial_translation_m + np.radians(c.initial_rotation_deg) * baseline)
+    return float(max_rot), float(max_disp)
+
+
+def alignment_score(source: Level, target: Level, transform: np.ndarray, gate: float, config: IcpConfig) -> float:
+    """How much vertical structure a correction brings into agreement (the floor agrees almost anyway)."""
+    m = match(source.cloud, target, transform, np.zeros(3), gate, config.fine, scale=None)
+    vertical = ~target.cloud.is_floor[m.target]
+    u = np.abs(m.residuals[vertical]) / gate
+    return float(np.sum(np.clip(1.0 - u * u, 0.0, None) ** 2))
+
+
+def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_center, target_center, config: IcpConfig) -> str | None:
+    """Why the pair must not be trusted, in words; None when it can be."""
+    m, e = fine.matches, config.edges
+    inliers = int(m.inlier.sum())
+    if inliers < e.min_inliers:
+        return f"too little overlap: {inliers} inlier matches (need {e.min_inliers})"
+    if m.fitness < e.min_fitness:
+        return f"too little overlap: fitness {m.fitness:.2f} (need {e.min_fitness:.2f})"
+    if obs.rank == 0:
+        return "the overlap constrains no direction"
+    rot_deg, disp_m = motion_of(correction, source_center)
+    max_rot, max_disp = motion_bound(config, source_center, target_center)
+    if rot_deg > max_rot:
+        return f"moved {rot_deg:.2f}° (more than {max_rot:.2f}° the initial calibration can be wrong by)"
+    if disp_m > max_disp:
+        return f"moved {1000 * disp_m:.0f} mm (more than {1000 * max_disp:.0f} mm the initial calibration can be wrong by)"
+    return None

@@ -1,0 +1,342 @@
+"""Fine alignment: robust, noise-weighted point-to-plane ICP, coarse to fine (or GICP).
+
+The point-to-plane loop is written here rather than taken from Open3D's
+``registration_icp`` because the pair needs three things that call cannot
+give: per-point weights from the depth noise (σ of both points, from range and
+confidence), an update restricted to the directions the pair can observe (a
+floor-only pair must not slide), and the exact residuals, weights and Hessian
+of the final iteration, from which the edge information is taken. Open3D still
+does the geometry: nearest neighbours (``open3d.core.nns``) and normals.
+
+Residuals ``rᵢ = nᵢ·(C(pᵢ) − qᵢ)`` are whitened by
+``σᵢ² = σ_p² + σ_q² + b_p² + b_q²`` (random noise and the expected depth
+bias); a Tukey (default) or Huber kernel acts on them in units of their
+robust scale (1.4826·MAD), estimated separately for floor and vertical
+surfaces. Matches must join surfaces facing the same way. Each level has its
+own voxel size and correspondence gate; a weak prior keeps barely observed
+directions from running away at the coarse levels.
+
+By default the coarsest level is solved by GICP, which matches every point
+(corners, legs and box edges as well as planar patches) and so widens the
+basin where planar patches alone leave a direction weak (along a corridor);
+the finer levels are point-to-plane, whose residuals define the edge.
+``method = "gicp"`` runs GICP on every level (small_gicp when installed,
+Open3D otherwise) and keeps only the observable part of its result; its edge
+information is the point-to-plane Hessian at the GICP solution (GICP's own
+Hessian has the arbitrary scale of its regularised covariances).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rigcal import poses
+
+from .band import BandCloud
+from .config import EdgeConfig, FineConfig
+from .correction import exp_about, log_about
+from .information import Observability, analyse, hessian, plane_jacobians
+from .neighbours import NeighbourIndex
+
+MIN_ROBUST_SCALE = 0.3  # whitened units: never reject residuals the noise model calls ordinary
+MIN_CLASS_POINTS = 30  # a kind of surface with fewer matches borrows the overall robust scale
+
+
+def robust_scale(whitened: np.ndarray) -> float:
+    """1.4826·MAD of whitened residuals, never below ``MIN_ROBUST_SCALE``."""
+    if len(whitened) == 0:
+        return 1.0
+    return max(1.4826 * float(np.median(np.abs(whitened))), MIN_ROBUST_SCALE)
+
+
+@dataclass
+class Level:
+    """One camera's band at one voxel size, with its search index built on demand."""
+
+    cloud: BandCloud
+    _index: NeighbourIndex | None = field(default=None, repr=False)
+    _gicp: tuple | None = field(default=None, repr=False)
+
+    @property
+    def index(self) -> NeighbourIndex:
+        if self._index is None:
+            self._index = NeighbourIndex(self.cloud.points)
+        return self._index
+
+
+@dataclass
+class Matches:
+    """Correspondences of one evaluation: source rows, target rows, residuals and weights."""
+
+    source: np.ndarray
+    target: np.ndarray
+    jacobians: np.ndarray
+    residuals: np.ndarray  # metres, point-to-plane
+    whitened: np.ndarray
+    robust: np.ndarray  # kernel weight
+    weights: np.ndarray  # robust × sampling / σ²
+    sampling: np.ndarray  # how many voxels each source point stands for
+    bias: np.ndarray  # expected depth bias of the match, √(b_p² + b_q²), metres
+    inlier: np.ndarray  # bool, inside the kernel
+    scale: np.ndarray  # robust scale of each match
+    n_source: int
+
+    @property
+    def hessian(self) -> np.ndarray:
+        return hessian(self.jacobians, self.weights)
+
+    @property
+    def geometric_hessian(self) -> np.ndarray:
+        """What the geometry constrains, without the noise weighting (see :class:`Observability`)."""
+        return hessian(self.jacobians, self.robust * self.sampling)
+
+    @property
+    def gradient(self) -> np.ndarray:
+        return self.jacobians.T @ (self.weights * self.residuals)
+
+    @property
+    def fitness(self) -> float:
+        return float(self.inlier.sum()) / max(self.n_source, 1)
+
+    @property
+    def overlap(self) -> float:
+        return float(len(self.source)) / max(self.n_source, 1)
+
+    @property
+    def rmse(self) -> float:
+        r = self.residuals[self.inlier]
+        return float(np.sqrt(np.mean(r * r))) if len(r) else float("nan")
+
+    @property
+    def chi2(self) -> float:
+        """Reduced χ² of the inliers against the noise model (1 = noise as predicted)."""
+        w = self.robust * self.sampling
+        dof = max(float(w.sum()) - 6.0, 1.0)
+        return float(np.sum(w * self.whitened**2)) / dof
+
+
+
+def kernel_weights(u: np.ndarray, kind: str, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """IRLS weights of a robust kernel on scaled residuals ``u``; and the inlier mask."""
+    a = np.abs(u)
+    if kind == "tukey":
+        inlier = a < c
+        w = np.where(inlier, (1.0 - (u / c) ** 2) ** 2, 0.0)
+    elif kind == "huber":
+        inlier = a <= 3.0 * c
+        w = np.where(a <= c, 1.0, c / np.maximum(a, 1e-300))
+    else:
+        inlier = np.ones(len(u), dtype=bool)
+        w = np.ones(len(u))
+    return w, inlier
+
+
+def default_kernel_scale(config: FineConfig) -> float:
+    if config.kernel_scale is not None:
+        return config.kernel_scale
+    return 1.345 if config.kernel == "huber" else 4.685
+
+
+def match(
+    source: BandCloud,
+    target: Level,
+    transform: np.ndarray,
+    center: np.ndarray,
+    gate: float,
+    config: FineConfig,
+    scale: float | None = None,
+) -> Matches:
+    """Nearest-neighbour correspondences of the moved source in the target, with IRLS weights."""
+    moved = poses.transform_points(transform, source.points)
+    idx, dist = target.index.nearest(moved)
+    tc = target.cloud
+    # A match must join the same side of the same kind of surface: a floor point
+    # next to a wall bottom must not be pulled onto the wall, nor the front of a
+    # 5 cm table leg onto its back (normals face their own camera, so a surface
+    # both cameras see from the same side has agreeing normals).
+    turned = source.normals @ transform[:3, :3].T
+    compatible = np.einsum("ij,ij->i", turned, tc.normals[idx]) >= np.cos(np.radians(config.max_normal_angle_deg))
+    src = np.flatnonzero((dist < gate) & compatible)
+    tgt = idx[src]
+    normals = tc.normals[tgt]
+    p = moved[src]
+    r = np.einsum("ij,ij->i", normals, p - tc.points[tgt])
+    # Random noise and the smooth depth bias: the bias does not average down
+    # with pooling, so it caps how much a densely sampled near patch can count.
+    bias2 = source.bias[src] ** 2 + tc.bias[tgt] ** 2
+    sigma2 = source.sigma[src] ** 2 + tc.sigma[tgt] ** 2 + config.bias_weighting * bias2
+    rw = r / np.sqrt(sigma2)
+    # The robust scale is estimated per kind of surface: thousands of floor
+    # residuals would otherwise set a scale that declares the misaligned wall
+    # and leg points (the only ones that can fix yaw and XZ) outliers.
+    floor = tc.is_floor[tgt]
+    scales = np.empty(len(rw))
+    for kind in (floor, ~floor):
+        scales[kind] = robust_scale(rw[kind] if kind.sum() >= MIN_CLASS_POINTS else rw)
+    if scale is not None:
+        scales[:] = scale
+    robust, inlier = kernel_weights(rw / scales, config.kernel, default_kernel_scale(config))
+    sampling = source.weight[src]
+    weights = robust * sampling / sigma2
+    return Matches(
+        src, tgt, plane_jacobians(p, normals, center), r, rw, robust, weights, sampling, np.sqrt(bias2), inlier, scales, len(source)
+    )
+
+
+@dataclass
+class FineResult:
+    transformation: np.ndarray  # world correction, source → target
+    matches: Matches  # at the solution, finest level
+    observability: Observability
+    iterations: list[int]
+    converged: bool
+
+
+def _gate(config: FineConfig, level: int) -> float:
+    gates = config.max_correspondence
+    return gates[min(level, len(gates) - 1)]
+
+
+def point_to_plane(
+    source: list[Level],
+    target: list[Level],
+    initial: np.ndarray,
+    center: np.ndarray,
+    config: FineConfig,
+    edges: EdgeConfig,
+    prior_start: np.ndarray | None = None,
+) -> FineResult:
+    """Multi-level robust point-to-plane, each step restricted to the observable subspace.
+
+    A weak prior holds the pair near where the coarse stage left it
+    (``prior_rotation_deg`` / ``prior_translation_m``): thousands of matches
+    overrule it at once, but a direction held by a dozen points cannot run
+    away with them.
+    """
+    transform = np.array(initial, dtype=float)
+    held_at = initial if prior_start is None else prior_start
+    tol_r = np.radians(config.tolerance_deg)
+    prior = np.diag(
+        np.r_[np.full(3, 1.0 / np.radians(config.prior_rotation_deg) ** 2), np.full(3, 1.0 / config.prior_translation_m**2)]
+    )
+    iterations: list[int] = []
+    converged = False
+    for level, (src, tgt) in enumerate(zip(source, target)):
+        gate = _gate(config, level)
+        converged = False
+        it = 0
+        for it in range(1, config.max_iterations + 1):
+            m = match(src.cloud, tgt, transform, center, gate, config)
+            if len(m.source) < 6:
+                break
+            obs = analyse(m.hessian, m.geometric_hessian, edges)
+            if obs.rank == 0:
+                break
+            moved = log_about(transform @ poses.invert(held_at), center)
+            held = prior * config.prior_decay**level
+            step = obs.solve(m.hessian + held, m.gradient + held @ moved)
+            transform = exp_about(step, center) @ transform
+            if np.linalg.norm(step[:3]) < tol_r and np.linalg.norm(step[3:]) < config.tolerance_m:
+                converged = True
+                break
+        iterations.append(it)
+    final = match(source[-1].cloud, target[-1], transform, center, _gate(config, len(source) - 1), config)
+    obs = analyse(final.hessian, final.geometric_hessian, edges)
+    return FineResult(transform, final, obs, iterations, converged)
+
+
+def gicp(
+    source: list[Level],
+    target: list[Level],
+    initial: np.ndarray,
+    center: np.ndarray,
+    config: FineConfig,
+    edges: EdgeConfig,
+) -> FineResult:
+    """Multi-level GICP; the observable analysis comes from the point-to-plane residuals."""
+    transform = np.array(initial, dtype=float)
+    iterations: list[int] = []
+    converged = True
+    for level, (src, tgt) in enumerate(zip(source, target)):
+        gate = _gate(config, level)
+        if _backend(config) == "small_gicp":
+            transform, its, ok = _small_gicp(src, tgt, transform, gate, config)
+        else:
+            transform, its, ok = _open3d_gicp(src, tgt, transform, gate, config)
+        iterations.append(its)
+        converged = ok
+    final = match(source[-1].cloud, target[-1], transform, center, _gate(config, len(source) - 1), config)
+    obs = analyse(final.hessian, final.geometric_hessian, edges)
+    return FineResult(transform, final, obs, iterations, converged)
+
+
+def _small_gicp_cloud(level: Level):
+    if level._gicp is None:
+        import small_gicp
+
+        cloud = small_gicp.PointCloud(level.cloud.points)
+        tree = small_gicp.KdTree(cloud, num_threads=2)
+        small_gicp.estimate_covariances(cloud, tree, num_neighbors=20, num_threads=2)
+        level._gicp = (cloud, tree)
+    return level._gicp
+
+
+def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig):
+    import small_gicp
+
+    source_cloud, _ = _small_gicp_cloud(src)
+    target_cloud, target_tree = _small_gicp_cloud(tgt)
+    result = small_gicp.align(
+        target_cloud,
+        source_cloud,
+        target_tree,
+        init_T_target_source=transform,
+        registration_type="GICP",
+        max_correspondence_distance=gate,
+        num_threads=2,
+        max_iterations=config.max_iterations,
+        rotation_epsilon=np.radians(config.tolerance_deg),
+        translation_epsilon=config.tolerance_m,
+    )
+    return np.array(result.T_target_source), int(result.iterations), bool(result.converged)
+
+
+def _open3d_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig):
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src.cloud.points))
+    t = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tgt.cloud.points))
+    result = reg.registration_generalized_icp(
+        s,
+        t,
+        gate,
+        transform,
+        reg.TransformationEstimationForGeneralizedICP(),
+        reg.ICPConvergenceCriteria(max_iteration=config.max_iterations),
+    )
+    return np.array(result.transformation), config.max_iterations, True
+
+
+def refine(source: list[Level], target: list[Level], initial: np.ndarray, center: np.ndarray, config: FineConfig, edges: EdgeConfig) -> FineResult:
+    """The fine stage: its first (coarsest) level by GICP unless told otherwise, the rest by ``config.method``."""
+    if config.method == "gicp":
+        return gicp(source, target, initial, center, config, edges)
+    if config.first_level == "gicp" and len(source) > 1:
+        first = gicp(source[:1], target[:1], initial, center, config, edges)
+        result = point_to_plane(source[1:], target[1:], first.transformation, center, config, edges)
+        result.iterations = first.iterations + result.iterations
+        return result
+    return point_to_plane(source, target, initial, center, config, edges)
+
+
+def _backend(config: FineConfig) -> str:
+    if config.gicp_backend != "auto":
+        return config.gicp_backend
+    try:
+        import small_gicp  # noqa: F401
+    except ImportError:
+        return "open3d"
+    return "small_gicp"

@@ -1,0 +1,241 @@
+"""The ICP stage: fix what the floor cannot (yaw, horizontal position) and polish the rest.
+
+near-floor band per camera → overlap graph → per pair: coarse KISS-ICP,
+fine robust point-to-plane (or GICP), information and observability →
+pose graph with the reference fixed and a soft pitch/roll prior.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import ClassVar
+
+import numpy as np
+
+from rigcal import poses
+from rigcal.stages import StageContext, StageReport
+from rigcal.unproject import ZED_BASELINE_M, CameraPoints, UnprojectConfig, unproject
+
+from . import posegraph
+from .band import CameraBand, camera_band
+from .coarse import coarse_inputs
+from .config import IcpConfig
+from .edge import PairInputs, PairOutcome, register_pair
+from .fine import Level
+from .overlap import Pair, overlap_pairs, partners
+
+STAGE = "icp"
+POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
+GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
+
+
+class IcpStage:
+    """Register overlapping cameras on the near-floor band and solve one pose graph."""
+
+    name: ClassVar[str] = STAGE
+    requires: ClassVar[tuple[str, ...]] = ("ground",)
+    summary: ClassVar[str] = (
+        "near-floor ICP between overlapping cameras and one pose graph: fixes yaw and horizontal position, "
+        "polishes pitch, roll and height; reference camera fixed"
+    )
+    Config: ClassVar[type[IcpConfig]] = IcpConfig
+
+    def run(self, ctx: StageContext, config: IcpConfig | dict | None = None) -> StageReport:
+        started = time.perf_counter()
+        config = config if isinstance(config, IcpConfig) else IcpConfig.model_validate(config or {})
+        report = StageReport(self.name, config=config.model_dump())
+
+        ctx.progress("icp: near-floor bands")
+        bands = self._bands(ctx, config, report)
+        inputs = {n: self._inputs(b, config) for n, b in bands.items()}
+
+        pairs, skipped = overlap_pairs({n: b.raw.points for n, b in bands.items()}, config.overlap)
+        self._warn_isolated(ctx, report, pairs, list(bands))
+
+        outcomes: list[PairOutcome] = []
+        for k, pair in enumerate(pairs, 1):
+            ctx.progress(f"icp: pair {k}/{len(pairs)}: {pair.source} ↔ {pair.target}")
+            outcome = register_pair(inputs[pair.source], inputs[pair.target], pair, config)
+            if not outcome.accepted:
+                ctx.warn(STAGE, f"edge {pair.source} ↔ {pair.target} rejected: {outcome.reason}", pair.source, pair.target)
+            outcomes.append(outcome)
+
+        ctx.progress("icp: pose graph")
+        accepted = [o for o in outcomes if o.accepted]
+        rig = ctx.rig
+        edges = [o.edge(rig.world_from_camera[o.pair.source], rig.world_from_camera[o.pair.target]) for o in accepted]
+        prior = {n: 0.0 if any(f in ctx.flags.get(n, []) for f in GROUND_FAILURE_FLAGS) else 1.0 for n in rig.names}
+        result = posegraph.solve(dict(rig.world_from_camera), rig.reference, edges, config.graph, prior_scale=prior)
+
+        for k in result.rejected:
+            o = accepted[k]
+            ctx.warn(
+                STAGE,
+                f"edge {o.pair.source} ↔ {o.pair.target} rejected: inconsistent with the other edges "
+                f"(innovation {result.innovation[k]:.1f}× its 99.9 % bound)",
+                o.pair.source,
+                o.pair.target,
+            )
+        self._apply(ctx, report, result, config, bands)
+        self._report_edges(report, outcomes, accepted, result, skipped)
+        report.summary = {
+            "cameras_refined": len(result.solved),
+            "cameras_left_unchanged": [n for n in rig.names if n not in result.solved and n != rig.reference],
+            "pairs_registered": len(outcomes),
+            "pairs_accepted": len(accepted) - len(result.rejected),
+            "pairs_rejected": [f"{o.pair.source}-{o.pair.target}" for o in outcomes if not o.accepted]
+            + [f"{accepted[k].pair.source}-{accepted[k].pair.target}" for k in result.rejected],
+            "pairs_skipped_no_overlap": len(skipped),
+            "method": config.fine.method,
+            "graph_iterations": result.iterations,
+            "graph_converged": result.converged,
+            "pair_seconds": round(sum(o.seconds for o in outcomes), 3),
+        }
+        report.seconds = time.perf_counter() - started
+        return report
+
+    # --- pipeline steps -----------------------------------------------------------------
+
+    @staticmethod
+    def _points(ctx: StageContext, config: IcpConfig) -> dict[str, CameraPoints]:
+        """Camera-frame points: the ground stage's when cached, else unprojected here."""
+        cached = ctx.cache.get(POINTS_CACHE_KEY) or {}
+        out: dict[str, CameraPoints] = {}
+        unproject_config = UnprojectConfig(stride=config.band.stride)
+        for name in ctx.rig.names:
+            if name in cached:
+                out[name] = cached[name]
+            elif name in ctx.observations:
+                out[name] = unproject(ctx.rig.sensors[name], ctx.observations[name], unproject_config)
+        return out
+
+    def _bands(self, ctx: StageContext, config: IcpConfig, report: StageReport) -> dict[str, CameraBand]:
+        voxels = [f * config.band.voxel_size for f in config.fine.levels]
+        bands: dict[str, CameraBand] = {}
+        for name, cam in self._points(ctx, config).items():
+            sensor = ctx.rig.sensors[name]
+            band = camera_band(
+                name, cam, sensor.intrinsics, ctx.rig.world_from_camera[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M
+            )
+            finest = band.levels[-1]
+            report.cameras[name] = {
+                "band_points": int(len(band.raw.points)),
+                "voxels": int(len(finest)),
+                "vertical_voxels": int((~finest.is_floor).sum()),
+                "floor_voxels_kept": int(finest.is_floor.sum()),
+            }
+            if len(finest) < config.band.min_points:
+                ctx.warn(
+                    STAGE,
+                    f"camera '{name}' has only {len(finest)} usable points in the near-floor band "
+                    f"(need {config.band.min_points}); it was left as the ground stage put it",
+                    name,
+                )
+                ctx.flag(name, "icp_no_band")
+                report.cameras[name]["status"] = "no_band"
+                continue
+            bands[name] = band
+        missing = [n for n in ctx.rig.names if n not in report.cameras]
+        for name in missing:
+            ctx.warn(STAGE, f"camera '{name}' has no depth; it was left as it was", name)
+            report.cameras[name] = {"status": "no_depth"}
+        return bands
+
+    @staticmethod
+    def _inputs(band: CameraBand, config: IcpConfig) -> PairInputs:
+        return PairInputs(band, [Level(c) for c in band.levels], coarse_inputs(band.raw.points, band.center, config.coarse))
+
+    @staticmethod
+    def _warn_isolated(ctx: StageContext, report: StageReport, pairs: list[Pair], names: list[str]) -> None:
+        for name, others in partners(pairs, names).items():
+            if not others:
+                ctx.warn(
+                    STAGE,
+                    f"camera '{name}' shares no near-floor area with any other camera; it was left as the ground stage put it",
+                    name,
+                )
+                ctx.flag(name, "icp_no_overlap")
+                report.cameras[name]["status"] = "no_overlap"
+
+    @staticmethod
+    def _apply(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, config: IcpConfig, bands) -> None:
+        g = config.graph
+        ref = ctx.rig.reference
+        ctx.uncertainty[ref] = {"rotation_deg": [0.0, 0.0, 0.0], "translation_mm": [0.0, 0.0, 0.0]}
+        report.cameras.setdefault(ref, {})["status"] = "reference"
+        for name in result.solved:
+            before = ctx.rig.world_from_camera[name]
+            after = result.poses[name]
+            ctx.set_pose(name, after)
+            std = np.sqrt(np.clip(np.diag(result.covariance[name]), 0.0, None))
+            rot_std = np.degrees(std[:3])
+            trans_std = 1000.0 * std[3:]
+            ctx.uncertainty[name] = {
+                "rotation_deg": [float(f"{v:.4g}") for v in rot_std],
+                "translation_mm": [float(f"{v:.4g}") for v in trans_std],
+            }
+            delta = after @ poses.invert(before)
+            entry = report.cameras.setdefault(name, {})
+            entry.update(
+                {
+                    "status": "refined",
+                    "correction_deg": round(poses.rotation_angle_deg(delta[:3, :3]), 5),
+                    "yaw_correction_deg": round(poses.yaw_deg(after[:3, :3]) - poses.yaw_deg(before[:3, :3]), 5),
+                    "centre_moved_mm": [round(float(v), 3) for v in 1000.0 * (after[:3, 3] - before[:3, 3])],
+                    "std_rotation_deg": ctx.uncertainty[name]["rotation_deg"],
+                    "std_translation_mm": ctx.uncertainty[name]["translation_mm"],
+                }
+            )
+            weak = [a for a, s in zip(("rx", "ry", "rz"), rot_std) if s > g.observed_max_rotation_deg]
+            weak += [a for a, s in zip(("tx", "ty", "tz"), trans_std) if s > g.observed_max_translation_mm]
+            if weak:
+                entry["unobserved"] = weak
+                ctx.flag(name, "icp_partially_observed")
+                ctx.warn(
+                    STAGE,
+                    f"camera '{name}': no accepted edge observes {', '.join(weak)} (world axes); "
+                    "those directions were left as they were",
+                    name,
+                )
+        for name in result.unconnected:
+            if name not in bands or report.cameras.get(name, {}).get("status") in ("no_band", "no_depth", "no_overlap"):
+                if name in bands:
+                    ctx.flag(name, "icp_unconnected")
+                continue
+            ctx.flag(name, "icp_unconnected")
+            report.failed.append(name)
+            report.cameras[name]["status"] = "unconnected"
+            ctx.warn(
+                STAGE,
+                f"camera '{name}' is not connected to the reference '{ref}' through accepted edges; "
+                "it was left as the ground stage put it",
+                name,
+            )
+        for name, entry in report.cameras.items():
+            if entry.get("status") in ("no_band", "no_depth", "no_overlap") and name not in report.failed and name != ref:
+                report.failed.append(name)
+
+    @staticmethod
+    def _report_edges(report: StageReport, outcomes: list[PairOutcome], accepted, result, skipped: list[Pair]) -> None:
+        graph = {id(o): k for k, o in enumerate(accepted)}
+        for o in outcomes:
+            entry = o.to_json()
+            if id(o) in graph:
+                k = graph[id(o)]
+                entry["graph_weight"] = round(float(result.edge_weights[k]), 4)
+                entry["graph_chi"] = None if np.isnan(result.edge_chi2[k]) else round(float(result.edge_chi2[k]), 4)
+                entry["innovation"] = None if np.isnan(result.innovation[k]) else round(float(result.innovation[k]), 4)
+                if k in result.rejected:
+                    entry["status"] = "rejected"
+                    entry["reason"] = "inconsistent with the other edges (pose-graph innovation test)"
+            report.edges.append(entry)
+        for p in skipped:
+            report.edges.append(
+                {
+                    "source": p.source,
+                    "target": p.target,
+                    "status": "skipped",
+                    "reason": f"too little shared floor area (overlap {p.overlap:.2f}, {p.common_cells} cells)",
+                    "overlap": round(p.overlap, 4),
+                }
+            )

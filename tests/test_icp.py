@@ -1,0 +1,382 @@
+"""The ICP stage: pose graph, degeneracy analysis, coarse basin, and the whole stage against truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigcal import evaluate, poses
+from rigcal.rig import Dataset
+from rigcal.stages import StageContext, available_stages
+from rigcal_icp import IcpConfig, IcpStage
+from rigcal_icp.band import BandCloud
+from rigcal_icp.coarse import coarse_align, coarse_inputs
+from rigcal_icp.config import CoarseConfig, EdgeConfig, FineConfig, GraphConfig
+from rigcal_icp.correction import exp_about, log_about, project_about
+from rigcal_icp.fine import Level, point_to_plane
+from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
+from rigcal_icp.posegraph import Edge, solve
+
+
+def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return poses.rotation_angle_deg(a[:3, :3].T @ b[:3, :3])
+
+
+def _random_pose(rng, rot_deg: float, trans_m: float) -> np.ndarray:
+    axis = rng.normal(size=3)
+    return poses.make_pose(poses.so3_exp(np.radians(rot_deg) * axis / np.linalg.norm(axis)), rng.normal(size=3) * trans_m)
+
+
+# --- pose graph ---------------------------------------------------------------------
+
+
+def _graph(seed=0, n=4, info=None):
+    """Cameras around a room, initial guesses a few degrees / cm off, exact edges between all pairs."""
+    rng = np.random.default_rng(seed)
+    names = [f"c{k}" for k in range(n)]
+    truth = {}
+    for k, name in enumerate(names):
+        a = 2 * np.pi * k / n
+        truth[name] = poses.make_pose(poses.so3_exp([0.0, a, 0.0]) @ poses.so3_exp([-0.5, 0.0, 0.0]), [3 * np.cos(a), 2.0, 3 * np.sin(a)])
+    initial = {nm: _random_pose(rng, 2.0, 0.05) @ truth[nm] for nm in names}
+    initial[names[0]] = truth[names[0]].copy()
+    info = np.diag([1e6, 1e6, 1e6, 1e5, 1e5, 1e5]) if info is None else info
+    edges = []
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            z = poses.invert(truth[b]) @ truth[a]
+            centre = 0.5 * (truth[a][:3, 3] + truth[b][:3, 3]) - np.array([0.0, 2.0, 0.0])
+            edges.append(Edge(a, b, z, info, centre))
+    return names, truth, initial, edges
+
+
+def _max_error(result, truth):
+    return max(_rotation_deg(result.poses[n], truth[n]) for n in truth), max(
+        np.linalg.norm(result.poses[n][:3, 3] - truth[n][:3, 3]) for n in truth
+    )
+
+
+def test_graph_exact_edges_give_exact_poses_and_keep_reference():
+    names, truth, initial, edges = _graph()
+    result = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
+    rot, trans = _max_error(result, truth)
+    assert result.converged
+    assert rot < 1e-9 and trans < 1e-9
+    assert np.array_equal(result.poses[names[0]], initial[names[0]])
+    assert set(result.solved) == set(names[1:]) and result.unconnected == []
+    assert all(w > 0.99 for w in result.edge_weights)
+
+
+def test_graph_down_weights_one_bad_edge():
+    names, truth, initial, edges = _graph(seed=1)
+    bad = 1
+    e = edges[bad]
+    edges[bad] = Edge(e.source, e.target, poses.make_pose(poses.so3_exp([0, 0.05, 0]), [0.10, 0, 0]) @ e.measurement, e.information, e.center)
+    tested = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
+    assert tested.rejected == [bad] and tested.edge_weights[bad] == 0.0
+    assert tested.innovation[bad] > 10 and max(v for k, v in enumerate(tested.innovation) if k != bad) < 1
+    assert _max_error(tested, truth)[0] < 1e-6
+    # Without the consistency test the robust kernel alone must still hold the bad edge off.
+    robust = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0, consistency_test=False))
+    plain = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0, robust="none", consistency_test=False))
+    assert robust.edge_weights[bad] < 0.05
+    assert min(w for k, w in enumerate(robust.edge_weights) if k != bad) > 0.9
+    rot, trans = _max_error(robust, truth)
+    plain_rot, plain_trans = _max_error(plain, truth)
+    assert rot < 0.02 and trans < 0.002  # the bad edge (2.9°, 10 cm) barely matters
+    assert plain_rot > 10 * rot and plain_trans > 10 * trans
+
+
+def test_graph_pitch_roll_prior_weight():
+    """Edges that say a camera is tilted by 0.2° are obeyed without the prior and resisted with it."""
+    names, truth, initial, edges = _graph(seed=2, n=3)
+    c2 = names[2]
+    tilted = {**truth, c2: truth[c2].copy()}
+    tilted[c2][:3, :3] = poses.so3_exp([np.radians(0.2), 0.0, 0.0]) @ truth[c2][:3, :3]
+    edges = [Edge(e.source, e.target, poses.invert(tilted[e.target]) @ tilted[e.source], e.information, e.center) for e in edges]
+    free = solve(truth, names[0], edges, GraphConfig(prior_weight=0.0))
+    held = solve(truth, names[0], edges, GraphConfig(prior_weight=1.0, prior_std_deg=0.05))
+    tilt_free = poses.tilt_deg(free.poses[c2], truth[c2])
+    tilt_held = poses.tilt_deg(held.poses[c2], truth[c2])
+    assert abs(tilt_free - 0.2) < 1e-3
+    assert 0.01 < tilt_held < 0.8 * tilt_free  # a soft prior: it resists, it does not forbid
+
+
+def test_graph_unobserved_direction_and_unconnected_camera_stay():
+    names, truth, _, edges = _graph(seed=3, n=3)
+    # As after the ground stage: yaw and XZ off, tilt and height nearly right.
+    off = poses.make_pose(poses.so3_exp(np.radians([0.1, 2.0, -0.05])), [0.05, 0.003, -0.04])
+    initial = {n: truth[n] if k == 0 else poses.compose(truth[n], off) for k, n in enumerate(names)}
+    floor_only = np.zeros((6, 6))
+    floor_only[np.ix_([0, 2, 4], [0, 2, 4])] = np.diag([1e6, 1e6, 1e5])  # sees rx, rz, ty only
+    edges = [Edge(names[0], names[1], edges[0].measurement, floor_only, edges[0].center)]
+    result = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
+    moved = poses.invert(initial[names[1]]) @ result.poses[names[1]]
+    before = initial[names[1]]
+    after = result.poses[names[1]]
+    turned = poses.so3_log(after[:3, :3] @ before[:3, :3].T)  # world-frame rotation the solver applied
+    assert abs(np.degrees(turned[1])) < 0.05 < np.degrees(np.linalg.norm(turned[[0, 2]]))  # tilt fixed, yaw (2° off) left
+    assert np.allclose(after[[0, 2], 3], before[[0, 2], 3], atol=1e-9)
+    assert abs(after[1, 3] - truth[names[1]][1, 3]) < 1e-6  # height is observed
+    assert not np.allclose(moved, np.eye(4))
+    assert result.unconnected == [names[2]]
+    assert np.array_equal(result.poses[names[2]], initial[names[2]])
+    std = np.sqrt(np.diag(result.covariance[names[1]]))
+    assert std[1] > np.radians(5) and std[3] > 0.5 and std[4] < 0.01  # yaw and x unobserved, height observed
+
+
+# --- Hessian and degeneracy ---------------------------------------------------------
+
+
+def _plane_points(origin, u, v, size_u, size_v, step):
+    a, b = np.meshgrid(np.arange(0, size_u, step), np.arange(0, size_v, step))
+    pts = np.asarray(origin) + a.reshape(-1, 1) * np.asarray(u) + b.reshape(-1, 1) * np.asarray(v)
+    normal = np.cross(u, v)
+    return pts, np.tile(normal / np.linalg.norm(normal), (len(pts), 1))
+
+
+def _seen(points, normals):
+    center = points.mean(axis=0)
+    h = hessian(plane_jacobians(points, normals, center), np.ones(len(points)))
+    return analyse(h, h, EdgeConfig())
+
+
+def test_floor_pair_sees_only_ty_rx_rz_and_walls_add_directions():
+    floor = _plane_points([-3, 0, -2.5], [1, 0, 0], [0, 0, 1], 6, 5, 0.05)
+    floor = (floor[0], -floor[1])  # normal +Y
+    obs = _seen(*floor)
+    assert sorted(obs.seen) == ["rx", "rz", "ty"] and obs.rank == 3
+    wall_x = _plane_points([-3, 0, -2.5], [0, 0, 1], [0, 1, 0], 5, 0.3, 0.04)  # the wall x = -3, normal +x
+    obs = _seen(np.vstack([floor[0], wall_x[0]]), np.vstack([floor[1], wall_x[1]]))
+    assert sorted(obs.seen) == ["rx", "ry", "rz", "tx", "ty"]  # sliding along the wall (tz) still unseen
+    wall_z = _plane_points([-3, 0, -2.5], [0, 1, 0], [1, 0, 0], 0.3, 6, 0.04)  # the wall z = -2.5, normal +z
+    pts = np.vstack([floor[0], wall_x[0], wall_z[0]])
+    nrm = np.vstack([floor[1], wall_x[1], np.abs(wall_z[1])])
+    obs = _seen(pts, nrm)
+    assert obs.rank == 6 and sorted(obs.seen) == sorted(["rx", "ry", "rz", "tx", "ty", "tz"])
+
+
+def test_edge_information_is_zero_along_unseen_directions_and_projection_keeps_them():
+    floor = _plane_points([-3, 0, -2.5], [1, 0, 0], [0, 0, 1], 6, 5, 0.1)
+    pts, nrm = floor[0], -floor[1]
+    center = pts.mean(axis=0)
+    h = hessian(plane_jacobians(pts, nrm, center), np.full(len(pts), 1e4))
+    obs = analyse(h, h / 1e4, EdgeConfig())
+    info = edge_information(h, obs, 1.0, EdgeConfig())
+    for axis in (1, 3, 5):  # ry, tx, tz
+        assert np.allclose(info[axis], 0.0, atol=1e-6 * np.abs(info).max())
+    motion = exp_about(np.r_[np.radians([0.3, 2.0, -0.2]), 0.05, 0.01, -0.08], center)
+    kept = log_about(project_about(motion, center, obs.projector), center)
+    assert np.allclose(kept[[1, 3, 5]], 0.0, atol=1e-12)
+    assert np.allclose(kept[[0, 2, 4]], log_about(motion, center)[[0, 2, 4]], atol=1e-9)
+
+
+def _cloud(points, normals, center, voxel=0.04):
+    n = len(points)
+    is_floor = np.abs(normals[:, 1]) > 0.9
+    return BandCloud(points, normals, np.full(n, 0.003), np.full(n, 0.001), np.ones(n), is_floor, np.asarray(center, float), voxel)
+
+
+def _box_room(step=0.04):
+    """Floor, two walls and a box: every direction observable."""
+    parts = [
+        _plane_points([-3, 0, -2.5], [0, 0, 1], [1, 0, 0], 5, 6, step),  # floor, normal (0,1,0)... sign fixed below
+        _plane_points([-3, 0, -2.5], [0, 0, 1], [0, 1, 0], 5, 0.3, step),
+        _plane_points([-3, 0, -2.5], [0, 1, 0], [1, 0, 0], 0.3, 6, step),
+        _plane_points([0.5, 0, 0.5], [0, 1, 0], [1, 0, 0], 0.3, 0.4, step),
+        _plane_points([0.5, 0, 0.5], [0, 0, 1], [0, 1, 0], 0.4, 0.3, step),
+    ]
+    pts = np.vstack([p for p, _ in parts])
+    nrm = np.vstack([n for _, n in parts])
+    camera = np.array([2.5, 2.0, 2.0])
+    flip = np.einsum("ij,ij->i", nrm, camera - pts) < 0
+    nrm[flip] *= -1
+    return pts, nrm, camera
+
+
+def test_fine_stage_recovers_a_small_motion_and_does_not_slide_on_a_floor():
+    pts, nrm, camera = _box_room()
+    target = Level(_cloud(pts, nrm, camera))
+    center = pts.mean(axis=0)
+    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
+    moved = poses.transform_points(poses.invert(truth), pts)
+    source = Level(_cloud(moved, nrm @ truth[:3, :3], camera))
+    result = point_to_plane([source], [target], np.eye(4), center, FineConfig(max_correspondence=[0.1]), EdgeConfig())
+    err = log_about(result.transformation @ poses.invert(truth), center)
+    assert result.observability.rank == 6
+    assert np.degrees(np.linalg.norm(err[:3])) < 1e-3 and np.linalg.norm(err[3:]) < 1e-4
+
+    floor = np.abs(nrm[:, 1]) > 0.9
+    target = Level(_cloud(pts[floor], nrm[floor], camera))
+    source = Level(_cloud(moved[floor], (nrm @ truth[:3, :3])[floor], camera))
+    result = point_to_plane([source], [target], np.eye(4), center, FineConfig(max_correspondence=[0.1]), EdgeConfig())
+    xi = log_about(result.transformation, center)
+    assert sorted(result.observability.seen) == ["rx", "rz", "ty"]
+    assert np.allclose(xi[[1, 3, 5]], 0.0, atol=1e-5)  # no yaw, no XZ: the floor cannot see them
+
+
+# --- whole stage on synthetic scenes -------------------------------------------------
+
+
+def _scene(**kw):
+    from rigcal.synth import SynthConfig, generate
+    from rigcal_ground import GroundStage
+
+    scene = generate(SynthConfig(**kw))
+    ctx = StageContext(Dataset(scene.initial, scene.observations, Path("synthetic")))
+    GroundStage().run(ctx, GroundStage.Config())
+    return scene, ctx
+
+
+def _worst(ctx, scene):
+    return evaluate.worst(evaluate.camera_errors(ctx.rig, scene.truth))
+
+
+@pytest.fixture(scope="module")
+def noise_free_small():
+    """A small noise-free scene and a factory of fresh contexts levelled by the ground stage."""
+    from rigcal.synth import SynthConfig, generate
+    from rigcal_ground import GroundStage
+
+    scene = generate(SynthConfig(scene="noise-free", width=640, height=360, frames=1))
+
+    def levelled() -> StageContext:
+        ctx = StageContext(Dataset(scene.initial, scene.observations, Path("synthetic")))
+        GroundStage().run(ctx, GroundStage.Config())
+        return ctx
+
+    return scene, levelled
+
+
+def test_icp_is_a_registered_stage_with_documented_config():
+    stage = available_stages()["icp"]
+    assert stage is IcpStage and stage.requires == ("ground",) and stage.summary
+    schema = IcpConfig.model_json_schema()
+    for section in ("band", "overlap", "coarse", "fine", "edges", "graph"):
+        assert section in schema["properties"]
+    for model in (IcpConfig().band, IcpConfig().coarse, IcpConfig().fine, IcpConfig().graph):
+        for name, field in type(model).model_fields.items():
+            assert field.description, name
+    assert 0.03 <= IcpConfig().band.voxel_size <= 0.05
+
+
+def test_coarse_stage_brings_3deg_10cm_into_the_fine_basin(noise_free_small):
+    """A real synthetic pair, disturbed by 3° of yaw and 10 cm: coarse + fine land on the same answer as from the truth."""
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    stage = IcpStage()
+    config = IcpConfig()
+    from rigcal.stages import StageReport
+
+    bands = stage._bands(ctx, config, StageReport("icp"))
+    inputs = {n: stage._inputs(b, config) for n, b in bands.items()}
+    x, t = ctx.rig.world_from_camera, scene.truth.world_from_camera
+    a, b = "cam0", "cam1"
+    truth = x[b] @ poses.invert(t[b]) @ t[a] @ poses.invert(x[a])  # world correction that aligns a onto b
+    center = inputs[a].levels[-1].cloud.points.mean(axis=0)
+    fine = config.fine
+    reference = point_to_plane(inputs[a].levels, inputs[b].levels, truth, center, fine, config.edges)
+    for yaw, shift in ((3.0, (0.10, 0.0)), (-3.0, (-0.07, 0.07))):
+        start = exp_about(np.r_[0.0, np.radians(yaw), 0.0, shift[0], 0.0, shift[1]], inputs[a].band.center) @ truth
+        coarse = coarse_align(inputs[a].coarse, inputs[b].coarse, config.coarse, initial=start)
+        err = log_about(coarse.transformation @ poses.invert(truth), center)
+        assert np.degrees(np.linalg.norm(err[:3])) < 1.0 and np.linalg.norm(err[3:]) < 0.05  # inside the fine basin
+        result = point_to_plane(inputs[a].levels, inputs[b].levels, coarse.transformation, center, fine, config.edges)
+        diff = log_about(result.transformation @ poses.invert(reference.transformation), center)
+        assert np.degrees(np.linalg.norm(diff[:3])) < 0.01 and np.linalg.norm(diff[3:]) < 0.002
+
+
+def test_stage_noise_free_small(noise_free_small):
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    messages: list[str] = []
+    ctx._progress = messages.append
+    before = evaluate.worst(evaluate.camera_errors(ctx.rig, scene.truth))
+    report = IcpStage().run(ctx, IcpConfig())
+    worst = _worst(ctx, scene)
+    assert before.rotation_deg > 0.5
+    assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0  # 640×360: fewer points than HD720
+    assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5
+    pair_messages = [m for m in messages if "↔" in m]
+    assert len(pair_messages) == len([e for e in report.edges if e["status"] != "skipped"]) >= 4
+    for edge in report.edges:
+        if edge["status"] == "skipped":
+            continue
+        for key in ("source", "target", "status", "reason", "fitness", "rmse_mm", "overlap", "observable", "eigenvalues", "correction"):
+            assert key in edge
+        assert {"rotation_deg", "translation_mm"} <= set(edge["correction"])
+    assert set(ctx.uncertainty) == set(scene.truth.names)
+    for name, std in ctx.uncertainty.items():
+        assert len(std["rotation_deg"]) == 3 and len(std["translation_mm"]) == 3
+    assert report.summary["pairs_accepted"] >= 4
+
+
+def test_stage_hd720_noise_free_meets_the_target():
+    scene, ctx = _scene(scene="noise-free", frames=1)
+    IcpStage().run(ctx, IcpConfig())
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < 0.005 and worst.translation_mm < 1.0
+    assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5
+
+
+@pytest.mark.parametrize(
+    "scene_kind, rot, trans, cameras, tol_deg, tol_mm",
+    [
+        ("furnished", 1.0, 0.025, None, 0.35, 50.0),
+        ("bare", 3.0, 0.10, None, 0.8, 70.0),
+        ("corridor", 1.0, 0.025, 6, 0.45, 40.0),
+    ],
+)
+def test_stage_realistic_noise_converges(scene_kind, rot, trans, cameras, tol_deg, tol_mm):
+    """Realistic ZED-like noise at 640×360, 4 frames: converges from 1° and 3° starts and never diverges.
+
+    The accuracy is limited by the synthetic smooth disparity bias (0.04 px) that no pooling removes; the
+    tolerances are about 1.5× what is measured here (HD720 with 10 frames does about twice better).
+    """
+    scene, ctx = _scene(scene=scene_kind, width=640, height=360, frames=4, init_rotation_deg=rot, init_translation_m=trans, cameras=cameras)
+    before = _worst(ctx, scene)
+    report = IcpStage().run(ctx, IcpConfig())
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < tol_deg and worst.translation_mm < tol_mm
+    assert worst.rotation_deg < before.rotation_deg and worst.translation_mm < before.translation_mm
+    assert worst.gravity_deg < 0.15 and worst.height_mm < 5.0
+    assert report.summary["graph_converged"]
+
+
+def test_isolated_camera_is_warned_and_left_alone():
+    scene, ctx = _scene(scene="noise-free", width=480, height=270, frames=1)
+    far = ctx.rig.world_from_camera["cam2"].copy()
+    far[0, 3] += 40.0  # its band lands 40 m away from everyone else's
+    ctx.set_pose("cam2", far)
+    report = IcpStage().run(ctx, IcpConfig())
+    assert np.array_equal(ctx.rig.world_from_camera["cam2"], far)
+    assert any("cam2" in w.message and "cam2" in w.cameras for w in ctx.warnings if w.stage == "icp")
+    assert "icp_no_overlap" in ctx.flags["cam2"] and "cam2" in report.failed
+    assert _worst_of(ctx, scene, exclude="cam2") < 0.1
+
+
+def _worst_of(ctx, scene, exclude):
+    errors = evaluate.camera_errors(ctx.rig, scene.truth)
+    return max(e.rotation_deg for n, e in errors.items() if n != exclude)
+
+
+def test_stage_without_the_ground_cache_unprojects_itself(noise_free_small):
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    ctx.cache.clear()
+    IcpStage().run(ctx, IcpConfig())
+    assert _worst(ctx, scene).rotation_deg < 0.06
+
+
+def test_gicp_option(noise_free_small):
+    scene, levelled = noise_free_small
+    results = {}
+    for method in ("point_to_plane", "gicp"):
+        ctx = levelled()
+        report = IcpStage().run(ctx, IcpConfig.model_validate({"fine": {"method": method}}))
+        assert report.summary["method"] == method
+        results[method] = _worst(ctx, scene)
+    assert results["gicp"].rotation_deg < max(1.5 * results["point_to_plane"].rotation_deg, 0.06)
+    assert results["gicp"].translation_mm < max(1.5 * results["point_to_plane"].translation_mm, 4.0)
