@@ -41,7 +41,7 @@ def _pairwise(source, target, voxel: float):
     return icp_fine.transformation, info
 
 
-def multiway(world_points: dict[str, np.ndarray], reference: str, voxel: float = 0.05) -> dict[str, np.ndarray]:
+def multiway(world_points: dict[str, np.ndarray], reference: str, voxel: float = 0.02) -> dict[str, np.ndarray]:
     """Corrections ``world_from_world'`` per camera: refined = correction @ initial pose.
 
     ``world_points[name]`` are the camera's band points in the (initial) world frame.

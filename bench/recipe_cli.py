@@ -25,7 +25,7 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("input")
     ap.add_argument("output")
-    ap.add_argument("--voxel", type=float, default=0.05)
+    ap.add_argument("--voxel", type=float, default=0.02, help="the tutorial's voxel_size")
     ap.add_argument("--band-height", type=float, default=0.30)
     ap.add_argument("--init", default=None)
     args = ap.parse_args()
@@ -34,7 +34,9 @@ def main() -> int:
     rig = levelled.rig
     band = {}
     for name, sensor in rig.sensors.items():
-        cached = levelled.cache.get("camera_points", {}).get(name) or unproject(sensor, levelled.dataset.observations[name], UnprojectConfig(stride=2))
+        cached = levelled.cache.get("camera_points", {}).get(name)
+        if cached is None:
+            cached = unproject(sensor, levelled.dataset.observations[name], UnprojectConfig(stride=2))
         pts = poses.transform_points(rig.world_from_camera[name], cached.points)
         band[name] = pts[(pts[:, 1] >= -0.05) & (pts[:, 1] <= args.band_height)]
     corrections = multiway(band, rig.reference, args.voxel)

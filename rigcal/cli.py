@@ -55,9 +55,9 @@ class Noise(str, Enum):
 
 # CLI flags that set one field of one stage's config (stage, dotted field path).
 STAGE_FLAGS = {
-    "icp_method": ("icp", "method"),
-    "icp_voxel_size": ("icp", "voxel_size"),
-    "band_height": ("icp", "band_height"),
+    "icp_method": ("icp", "fine.method"),
+    "icp_voxel_size": ("icp", "band.voxel_size"),
+    "band_height": ("icp", "band.band_height"),
 }
 
 

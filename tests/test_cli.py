@@ -88,3 +88,21 @@ def test_help_explains_the_commands(capsys):
     assert code == 0
     for command in ("refine", "validate", "synth", "inspect", "demo"):
         assert command in out
+
+
+def test_stage_flags_reach_the_stage_config(monkeypatch, rig_files, tmp_path, capsys):
+    """--icp-method, --icp-voxel-size and --band-height set real fields of the icp stage's Config."""
+    from rigcal import cli
+    from rigcal_icp import IcpStage
+
+    seen = {}
+
+    def fake_refine(input, stage, cfg, **kwargs):
+        seen.update(cfg)
+        raise cli.InputError("stop here")
+
+    monkeypatch.setattr("rigcal.pipeline.refine", fake_refine)
+    code = main(["refine", str(rig_files[0]), "--icp-method", "gicp", "--icp-voxel-size", "0.05", "--band-height", "0.25", "-o", str(tmp_path)])
+    assert code == 2
+    config = IcpStage.Config(**seen["icp"])
+    assert config.fine.method == "gicp" and config.band.voxel_size == 0.05 and config.band.band_height == 0.25
