@@ -133,6 +133,12 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
             case.results["from_truth"] = errors_of(workdir / "from_truth" / "calibration.json", files["truth"], files["depth"])
+    if case.real:
+        # How level are the data set's own poses? The ground stage started at them says.
+        run = measured(RIGCAL + ["refine", str(files["depth"]), "--stage", "ground", "--init", str(files["truth"]), "-q", "-o", str(workdir / "truth_floor")])
+        if run["returncode"] == 0:
+            ground = json.loads((workdir / "truth_floor" / "calibration.json").read_text())["stages"][0]["cameras"]
+            case.results["truth_floor_tilt_deg"] = max(c["correction"]["tilt_deg"] for c in ground.values() if "correction" in c)
     if case.recipe:
         out = workdir / "recipe.json"
         run = measured([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)])
@@ -205,6 +211,14 @@ def render(cases: list[Case], quick: bool) -> str:
             f"| {c.name} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} | {_f(r['gravity_deg'])} | {_f(r['height_mm'], 1)} | "
             f"{_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {recipe_cell} | {recipe_time} | {ratio} | {speed} |"
         )
+    real = [c for c in cases if c.real and "truth_floor_tilt_deg" in c.results]
+    if real:
+        lines += ["", "## How good are the real data sets' own poses?", "",
+                  "The real frames' poses are the data sets' own estimates. Transformed by them, each camera's floor should be",
+                  "level; the largest tilt of a camera's floor in the data set's (levelled) world is:", ""]
+        lines += [f"- {c.name}: {c.results['truth_floor_tilt_deg']:.2f}°" for c in real]
+        lines += ["", "A calibration that levels every camera on its floor therefore differs from those poses by up to that",
+                  "much in relative rotation, whichever is right; errors against them are capped from below by it."]
     lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|"]
     for c in cases:
         if c.group == "scaling":

@@ -88,7 +88,7 @@ def _print_errors(errors: dict, title: str) -> None:
 
 def _print_result(result, written: dict) -> None:
     table = Table(title=f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}")
-    for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot (°)", "σ trans (mm)", "flags"):
+    for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot, worst axis (°)", "σ trans, worst axis (mm)", "flags"):
         table.add_column(col, justify="left" if col in ("camera", "flags") else "right")
     import numpy as np
 
@@ -98,7 +98,7 @@ def _print_result(result, written: dict) -> None:
         before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
         delta = poses.invert(before) @ after
         unc = result.uncertainty.get(name) or {}
-        fmt = lambda v: "–" if v is None else "/".join(f"{x:.3g}" for x in v)  # noqa: E731
+        fmt = lambda v: "–" if v is None else f"{max(v):.3g}"  # noqa: E731
         table.add_row(
             name,
             f"{poses.rotation_angle_deg(delta[:3, :3]):.3f}",

@@ -18,7 +18,7 @@ from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import describe_mcap, read_mcap
 from . import poses
-from .validate import Tolerances, pose_change, validate
+from .validate import Tolerances, pose_change, validate, validation_document
 
 
 @dataclass
@@ -29,14 +29,7 @@ class Replay:
     warnings: list[str]
 
     def to_json(self) -> dict:
-        return {
-            "format": "rigcal.validation",
-            "version": 1,
-            "verdict": "holds" if self.holds else "moved",
-            "moved": self.moved,
-            "windows": self.windows,
-            "warnings": self.warnings,
-        }
+        return validation_document(self.holds, self.moved, self.warnings, windows=self.windows)
 
 
 def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:

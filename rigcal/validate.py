@@ -53,15 +53,12 @@ class Validation:
     corrections: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # calibrated_from_refined per camera
 
     def to_json(self) -> dict:
-        return {
-            "format": "rigcal.validation",
-            "version": 1,
-            "verdict": "holds" if self.holds else "moved",
-            "moved": self.moved,
-            "cameras": self.cameras,
-            "pairs": self.pairs,
-            "warnings": self.warnings,
-        }
+        return validation_document(self.holds, self.moved, self.warnings, cameras=self.cameras, pairs=self.pairs)
+
+
+def validation_document(holds: bool, moved, warnings: list[str], **body) -> dict:
+    """``validation.json`` (``rigcal.validation`` v1): the verdict first, then the figures."""
+    return {"format": "rigcal.validation", "version": 1, "verdict": "holds" if holds else "moved", "moved": moved, **body, "warnings": warnings}
 
 
 def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None) -> Validation:
