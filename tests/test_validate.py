@@ -1,0 +1,65 @@
+"""validate: a correct calibration holds, a knocked camera is named (HDF5 snapshot and MCAP replay)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rigcal.cli import main
+from rigcal.io.mcap import knock_pose, write_scene_mcap
+from rigcal.synth import SynthConfig, generate, truth_json, write_scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return generate(SynthConfig(scene="furnished", width=1280, height=720, frames=6, seed=2))
+
+
+@pytest.fixture(scope="module")
+def files(scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("validate")
+    paths = write_scene(scene, out)
+    knocked = truth_json(scene)
+    pose = np.array(knocked["sensors"]["cam1"]["world_from_sensor"])
+    knocked["sensors"]["cam1"]["world_from_sensor"] = knock_pose(pose, 1.0, 0.02).tolist()
+    (out / "knocked.json").write_text(json.dumps(knocked))
+    return paths["depth"], paths["truth"], out / "knocked.json"
+
+
+def test_true_calibration_holds(files, tmp_path, capsys):
+    depth, truth, _ = files
+    assert main(["validate", str(depth), "--calibration", str(truth), "-o", str(tmp_path), "-q"]) == 0
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert doc["verdict"] == "holds" and doc["moved"] == []
+
+
+def test_knocked_camera_is_named(files, tmp_path, capsys):
+    depth, _, knocked = files
+    assert main(["validate", str(depth), "--calibration", str(knocked), "-o", str(tmp_path), "-q"]) == 1
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert doc["moved"] == ["cam1"]
+    cam1 = doc["cameras"]["cam1"]
+    assert 0.6 < cam1["correction_rotation_deg"] < 1.4  # the knock was 1° of yaw and 2 cm
+    assert "cam1" in capsys.readouterr().out
+
+
+def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
+    rec = tmp_path / "knock.mcap"
+    meta = write_scene_mcap(scene, rec, knock_camera="cam2", knock_at=0.5)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps(truth_json(scene)))
+    code = main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-o", str(tmp_path), "-q"])
+    assert code == 1
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert list(doc["moved"]) == ["cam2"]
+    assert doc["moved"]["cam2"]["since_s"] == pytest.approx(doc["windows"][1]["start_s"])
+    assert (tmp_path / "validation.svg").read_text().startswith("<svg")
+    assert meta["knock"]["camera"] == "cam2"
+
+
+def test_replay_of_a_clean_recording_holds(scene, tmp_path):
+    rec = tmp_path / "clean.mcap"
+    write_scene_mcap(scene, rec)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps(truth_json(scene)))
+    assert main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-q"]) == 0
