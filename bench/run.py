@@ -169,7 +169,23 @@ def _f(value, digits=3):
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-def render(cases: list[Case], quick: bool) -> str:
+def render_validation(rows: list[dict]) -> list[str]:
+    if not rows:
+        return []
+    knocked = [r for r in rows if r["knocked"]]
+    clean = [r for r in rows if not r["knocked"]]
+    lines = ["", "## Replay validation (`rigcal validate rec.mcap`)", "",
+             "ROS 2 recordings of every scene kind (HD720, 6 frames), clean or with one camera knocked by 1° of yaw and",
+             "2 cm half-way through, replayed in 2 windows against the true calibration (`bench/validation.py`).", "",
+             f"- knocked camera named correctly: **{sum(r['correct'] for r in knocked)} of {len(knocked)}**",
+             f"- clean recordings passed (no false alarm): **{sum(r['correct'] for r in clean)} of {len(clean)}**",
+             f"- time per replay: {min(r['seconds'] for r in rows):.0f}–{max(r['seconds'] for r in rows):.0f} s", "",
+             "| scene | seed | recording | knocked | reported moved | correct |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['scene']} | {r['seed']} | {r['recording']} | {r['knocked'] or '–'} | {', '.join(r['moved']) or '–'} | {'yes' if r['correct'] else '**no**'} |" for r in rows]
+    return lines
+
+
+def render(cases: list[Case], quick: bool, validation: list[dict] | None = None) -> str:
     import datetime
 
     lines = [
@@ -227,6 +243,7 @@ def render(cases: list[Case], quick: bool) -> str:
                 lines.append(f"| {c.name} | failed | | | |")
             else:
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
+    lines += render_validation(validation or [])
     return "\n".join(lines) + "\n"
 
 
@@ -248,10 +265,14 @@ def main() -> int:
         print(f"[{i + 1}/{len(cases)}] {case.name} …", flush=True)
         run_case(case, args.work / f"case{i:02d}", args.realdata if case.real else None)
         print("    ", json.dumps(case.results), flush=True)
+    print("replay validation sweep …", flush=True)
+    import validation
+
+    sweep = validation.run(1 if args.quick else 3)
     args.work.mkdir(parents=True, exist_ok=True)
-    (args.work / "results.json").write_text(json.dumps([{"name": c.name, "group": c.group, **c.results} for c in cases], indent=2))
+    (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep}, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(cases, args.quick))
+    args.out.write_text(render(cases, args.quick, sweep))
     print(f"wrote {args.out}")
     return 0
 
