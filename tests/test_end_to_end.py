@@ -16,7 +16,7 @@ from rigcal.rig import Rig
 @pytest.fixture(scope="module")
 def scene_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("scene")
-    assert main(["synth", str(out), "--scene", "furnished", "--width", "640", "--height", "360", "--frames", "3", "--seed", "4"]) == 0
+    assert main(["synth", str(out), "--scene", "furnished", "--frames", "3", "--seed", "4"]) == 0  # HD720, as a ZED records
     return out
 
 
@@ -47,8 +47,9 @@ def test_refine_writes_every_output(scene_dir, tmp_path, capsys, stage):
     assert max(e.gravity_deg for e in errors.values()) < 0.15  # limited by the synthetic depth bias (~0.13° here)
     assert max(e.height_mm for e in errors.values()) < 5
     if stage == "icp":
-        assert max(e.rotation_deg for e in errors.values()) < 0.2
-        assert max(e.translation_mm for e in errors.values()) < 15
+        # From ~1.5° / 100 mm to the accuracy the static depth bias allows (~0.2° / 25 mm, see docs/BENCHMARKS.md).
+        assert max(e.rotation_deg for e in errors.values()) < 0.3
+        assert max(e.translation_mm for e in errors.values()) < 30
 
 
 def test_reference_option_changes_the_rig_frame(scene_dir, tmp_path, capsys):
