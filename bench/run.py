@@ -202,6 +202,12 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "of what the data allows); the *Open3D recipe* is the multiway-registration tutorial applied to the same",
         "near-floor band after rigcal's ground stage (`bench/o3d_recipe.py`).",
         "",
+        "**Reading the numbers.** The synthetic scenes carry a ZED-like stereo noise model whose smooth, static",
+        "disparity bias (0.03–0.05 px at HD720, different per camera) bends every camera's view of the room a",
+        "little; pooling frames cannot remove it, and no rigid registration can either. It is what limits the",
+        "realistic-noise rows: compare each with its *from truth* column (rigcal started at the exact poses), which",
+        "is the error the data itself allows. The noise-free rows show the method without that limit.",
+        "",
         "## Accuracy and speed against the Open3D recipe",
         "",
         "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | error ratio (trans) | speed ratio |",
@@ -253,7 +259,15 @@ def main() -> int:
     ap.add_argument("--realdata", type=Path, default=ROOT.parent / "shared" / "realdata", help="folder of real recordings (skipped if absent)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS.md")
     ap.add_argument("--work", type=Path, default=HERE / "out")
+    ap.add_argument("--from-results", type=Path, help="only render the document from a results.json of an earlier run")
     args = ap.parse_args()
+    if args.from_results:
+        saved = json.loads(args.from_results.read_text())
+        cases = [Case(c["name"], group=c["group"], real=c["name"].removeprefix("real: ") if c["name"].startswith("real: ") else None,
+                      results={k: v for k, v in c.items() if k not in ("name", "group")}) for c in saved["cases"]]
+        args.out.write_text(render(cases, False, saved["validation"]))
+        print(f"wrote {args.out}")
+        return 0
 
     cases = accuracy_cases(args.quick)
     if args.realdata.is_dir():
