@@ -449,3 +449,21 @@ def test_consensus_takes_the_floor_most_cameras_see_and_rejects_the_odd_one():
         {"a": [_candidate(-0.4), _candidate(0.0)], "b": [_candidate(0.01)], "c": [_candidate(0.02)]}, config
     )
     assert low.floors["a"].height_m == 0.0 and low.inconsistent == {}
+
+
+@pytest.mark.parametrize("scene_name", ["furnished", "bare", "corridor"])
+def test_worst_case_aruco_errors_are_still_levelled(scene_name):
+    """From 3° / 10 cm initial errors (the ArUco worst case) every camera finds the rig's floor."""
+    from pathlib import Path
+
+    import rigcal
+    from rigcal.evaluate import camera_errors
+    from rigcal.rig import Dataset
+    from rigcal.synth import SynthConfig, generate
+
+    scene = generate(SynthConfig(scene=scene_name, seed=1, width=640, height=360, frames=2, init_rotation_deg=3, init_translation_m=0.1))
+    result = rigcal.refine(Dataset(scene.initial, scene.observations, Path("synthetic")), stage="ground")
+    assert result.reports[0].failed == []
+    errors = camera_errors(result.rig, scene.truth)
+    assert max(e.gravity_deg for e in errors.values()) < 0.15
+    assert max(e.height_mm for e in errors.values()) < 5

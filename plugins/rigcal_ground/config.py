@@ -58,9 +58,10 @@ class FloorChoiceConfig(BaseModel):
         0.05, gt=0, description="horizontal planes of one camera closer than this in height are the same surface"
     )
     height_tolerance_m: float = Field(
-        0.10,
+        0.25,
         gt=0,
-        description="a camera's floor must lie within this height of the rig's consensus floor (initial world frame)",
+        description="a camera's floor must lie within this height of the rig's consensus floor (initial world frame); "
+        "covers initial height errors of up to ~15 cm (ArUco at its worst) and stays below seats and table tops",
     )
     min_support: float = Field(
         0.5,
