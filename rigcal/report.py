@@ -63,7 +63,7 @@ def _band_points(result, rig, name: str, max_points: int = 1500) -> np.ndarray:
         from .unproject import UnprojectConfig
 
         cached = unproject(sensor, obs, UnprojectConfig(stride=stride))
-    pts = poses.transform_points(rig.world_from_camera[name], cached.points)
+    pts = poses.transform_points(rig.world_from_camera[name], cached.points[:: max(1, len(cached) // (20 * max_points))])
     pts = pts[(pts[:, 1] > -0.1) & (pts[:, 1] < 0.35)]
     if len(pts) > max_points:
         pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
@@ -91,6 +91,77 @@ def topdown_svg(result, rig, title: str, size: int = 480) -> str:
         parts.append(f"<text x='{cx+6:.1f}' y='{cy-6:.1f}' font-size='12' fill='{colour}'>{_e(name)}</text>")
     parts.append("</svg>")
     return f"<figure>{''.join(parts)}<figcaption>{_e(title)}</figcaption></figure>"
+
+
+def _band_cloud(result, rig, name: str, voxel: float = 0.04):
+    import open3d as o3d
+
+    cached = result.cache.get("camera_points", {}).get(name)
+    if cached is None:
+        return None
+    pts = poses.transform_points(rig.world_from_camera[name], cached.points[:: max(1, len(cached) // 30000)])
+    pts = pts[(pts[:, 1] > -0.05) & (pts[:, 1] < 0.30)]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+    return pcd
+
+
+def pair_distances(bands: dict, source: str, target: str, gate: float = 0.10) -> np.ndarray:
+    """Point-to-plane distances (mm) of ``source``'s near-floor points to ``target``'s surfaces."""
+    import open3d as o3d
+
+    s, t = bands.get(source), bands.get(target)
+    if s is None or t is None or not len(s.points) or not len(t.points):
+        return np.empty(0)
+    corr = np.asarray(o3d.pipelines.registration.evaluate_registration(s, t, gate, np.eye(4)).correspondence_set)
+    if not len(corr):
+        return np.empty(0)
+    p, q = np.asarray(s.points)[corr[:, 0]], np.asarray(t.points)[corr[:, 1]]
+    n = np.asarray(t.normals)[corr[:, 1]]
+    return 1000.0 * np.abs(np.sum((p - q) * n, axis=1))
+
+
+def histogram_svg(before: np.ndarray, after: np.ndarray, title: str, width: int = 300, height: int = 150) -> str:
+    """Outline histograms of residuals before (grey) and after (blue), 0–50 mm."""
+    bins = np.linspace(0, 50, 26)
+    hb = np.histogram(np.clip(before, 0, 49.9), bins)[0] / max(len(before), 1)
+    ha = np.histogram(np.clip(after, 0, 49.9), bins)[0] / max(len(after), 1)
+    top = max(hb.max(initial=0), ha.max(initial=0), 1e-6)
+
+    def outline(h):
+        xs = 30 + (width - 40) * np.arange(len(bins)) / (len(bins) - 1)
+        ys = height - 25 - (height - 45) * h / top
+        pts = [f"{xs[0]:.1f},{height - 25}"] + [f"{xs[i]:.1f},{ys[i]:.1f} {xs[i + 1]:.1f},{ys[i]:.1f}" for i in range(len(h))]
+        return " ".join(pts + [f"{xs[-1]:.1f},{height - 25}"])
+
+    med = lambda v: f"{np.median(v):.1f}" if len(v) else "–"  # noqa: E731
+    return (
+        f"<figure><svg xmlns='http://www.w3.org/2000/svg' width='{width}' height='{height}' font-size='10' font-family='sans-serif'>"
+        f"<polyline points='{outline(hb)}' fill='none' stroke='#999' stroke-width='1.5'/>"
+        f"<polyline points='{outline(ha)}' fill='none' stroke='#1f77b4' stroke-width='2'/>"
+        f"<line x1='30' y1='{height - 25}' x2='{width - 10}' y2='{height - 25}' stroke='#444'/>"
+        f"<text x='30' y='{height - 10}'>0</text><text x='{width - 40}' y='{height - 10}'>50 mm</text>"
+        f"<text x='35' y='14'>median: {med(before)} → {med(after)} mm</text></svg>"
+        f"<figcaption>{_e(title)}</figcaption></figure>"
+    )
+
+
+def residual_histograms(result, max_pairs: int = 12) -> str:
+    """Per registered pair, the point-to-plane residuals at the initial and the refined poses."""
+    edges = [e for e in result.reports[-1].edges if "source" in e and "target" in e][:max_pairs]
+    names = {n for e in edges for n in (e["source"], e["target"])}
+    initial = {n: _band_cloud(result, result.initial_rig, n) for n in names}
+    refined = {n: _band_cloud(result, result.rig, n) for n in names}
+    figs = []
+    for e in edges:
+        before = pair_distances(initial, e["source"], e["target"])
+        after = pair_distances(refined, e["source"], e["target"])
+        if len(before) or len(after):
+            figs.append(histogram_svg(before, after, f"{e['source']} → {e['target']}"))
+    if not figs:
+        return "<p>No camera pairs were registered.</p>"
+    return ("<p>Near-floor point-to-plane distances between overlapping cameras, grey at the initial poses, blue at the "
+            "refined poses: a calibration that fits moves the mass to the left.</p><div class='figs'>" + "".join(figs) + "</div>")
 
 
 def render_report(result) -> str:
@@ -157,6 +228,7 @@ def render_report(result) -> str:
 <h2>Warnings</h2>{warnings}
 <h2>Cameras</h2><p>Corrections are from the initial pose to the refined pose, in the world frame (+Y up, floor at y = 0).</p>{cameras}
 <h2>Rig at a glance (top-down, X right, Z up the page)</h2>{figures}
+<h2>Residuals per camera pair</h2>{residual_histograms(result)}
 <h2>Stages</h2>{''.join(stage_parts)}
 <h2>Parameters</h2><pre>{_e(params)}</pre>
 </body></html>

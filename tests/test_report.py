@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import rigcal
+import rigcal.report
 from rigcal.pipeline import write_outputs
 from rigcal.rig import Dataset
 from rigcal.synth import SynthConfig, generate
@@ -25,6 +26,21 @@ def report(tmp_path_factory):
     return write_outputs(result, out)["report"], result
 
 
+def test_residual_histograms_show_the_refinement_helped():
+    """At the refined poses the pairs' residuals are smaller than at the initial ones."""
+    from rigcal.report import _band_cloud, pair_distances
+
+    scene = generate(SynthConfig(scene="furnished", width=640, height=360, frames=2, seed=5))
+    result = rigcal.refine(Dataset(scene.initial, scene.observations, Path("synthetic.h5")), stage="icp")
+    initial = {n: _band_cloud(result, result.initial_rig, n) for n in result.rig.names}
+    refined = {n: _band_cloud(result, result.rig, n) for n in result.rig.names}
+    before = pair_distances(initial, "cam0", "cam1")
+    after = pair_distances(refined, "cam0", "cam1")
+    assert len(after) > 500
+    assert np.median(after) < 0.6 * np.median(before)
+    assert "cam0 → cam1" in rigcal.report.residual_histograms(result)
+
+
 def test_report_says_what_to_check(report):
     path, result = report
     html = path.read_text()
@@ -35,6 +51,7 @@ def test_report_says_what_to_check(report):
     assert html.count("<svg") == 2  # before and after
     assert rigcal.__version__ in html and "synthetic.h5" in html
     assert "min_depth_m" in html  # the parameters
+    assert "Residuals per camera pair" in html
     # Self-contained: nothing fetched from elsewhere.
     assert not re.search(r"(src|href)\s*=\s*['\"]?(https?:|//)", html)
 
