@@ -17,6 +17,8 @@ from typing import Any
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import describe_mcap, read_mcap
+import numpy as np
+
 from . import poses
 from .validate import Tolerances, pose_change, validate, validation_document
 
@@ -69,7 +71,11 @@ def replay_validate(
             # What moved since the first window: static depth bias cancels in this difference.
             rot, trans = pose_change(poses.invert(corrections[0][name]) @ v.corrections[name])
             entry["change_rotation_deg"], entry["change_translation_mm"] = round(rot, 4), round(trans, 2)
-            if rot > tol.change_rotation_deg or trans > tol.change_translation_mm:
+            # A direction the data barely sees (e.g. along a corridor) wanders between windows: the limit
+            # grows with the camera's worst-axis uncertainty (3σ of a difference of two estimates).
+            rot_limit = max(tol.change_rotation_deg, 3 * np.sqrt(2) * entry.get("sigma_rotation_deg", 0.0))
+            trans_limit = max(tol.change_translation_mm, 3 * np.sqrt(2) * entry.get("sigma_translation_mm", 0.0))
+            if rot > rot_limit or trans > trans_limit:
                 entry["holds"] = False
                 entry["why"] = entry["why"] + [f"changed by {rot:.2f}° / {trans:.1f} mm since {spans[0][0]:.1f} s"]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})

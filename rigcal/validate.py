@@ -76,14 +76,19 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
             "correction_translation_mm": round(1000 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])), 2),
             "flags": result.flags.get(name, []),
         }
+        unc = result.uncertainty.get(name)
+        if unc:
+            entry["sigma_rotation_deg"] = round(max(unc["rotation_deg"]), 4)
+            entry["sigma_translation_mm"] = round(max(unc["translation_mm"]), 2)
         floor = (ground.cameras.get(name) or {}).get("correction") if ground else None
         if floor:
             entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)
             entry["floor_height_mm"] = round(float(floor["height_mm"]), 2)
         reasons = []
-        if entry["correction_rotation_deg"] > tol.rotation_deg:
+        # What the data cannot pin down (the solved graph's 3σ) is no evidence of a move.
+        if entry["correction_rotation_deg"] > max(tol.rotation_deg, 3 * entry.get("sigma_rotation_deg", 0.0)):
             reasons.append(f"rotated by {entry['correction_rotation_deg']:.2f}°")
-        if entry["correction_translation_mm"] > tol.translation_mm:
+        if entry["correction_translation_mm"] > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
             reasons.append(f"shifted by {entry['correction_translation_mm']:.1f} mm")
         if floor and abs(entry["floor_tilt_deg"]) > tol.tilt_deg:
             reasons.append(f"floor tilted by {entry['floor_tilt_deg']:.2f}°")
