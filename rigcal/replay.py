@@ -20,7 +20,7 @@ from .io.mcap import describe_mcap, read_mcap
 import numpy as np
 
 from . import poses
-from .validate import Tolerances, pose_change, validate, validation_document
+from .validate import Tolerances, validate, validation_document
 
 
 @dataclass
@@ -32,6 +32,35 @@ class Replay:
 
     def to_json(self) -> dict:
         return validation_document(self.holds, self.moved, self.warnings, windows=self.windows)
+
+
+def _moved_since_first(first, now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
+    """Per camera, whether it moved since the first window, and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
+
+    The change ``world_from_camera_now · inverse(world_from_camera_first)`` is
+    taken axis by axis (the pose graph's own parametrisation). The static
+    depth bias cancels in it, but a direction the data barely sees (along a
+    corridor) still wanders between windows, for every camera alike; so a
+    camera has moved when an axis changed by more than the tolerance plus
+    four times the median change of the other cameras on that axis. If the
+    other cameras all turned together, it was the reference that moved.
+    """
+    change = {}
+    for name in now.refined:
+        delta = now.refined[name] @ poses.invert(first.refined[name])
+        change[name] = np.concatenate([np.degrees(poses.so3_log(delta[:3, :3])), 1000.0 * delta[:3, 3]])
+    floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
+    moved = {}
+    for name, c in change.items():
+        others = np.abs([change[m] for m in change if m != name])
+        limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0)
+        moved[name] = bool(np.any(np.abs(c) > limit))
+    non_ref = np.abs([change[m][:3] for m in change if m != reference])
+    if len(non_ref) >= 2 and np.any(np.median(non_ref, axis=0) > floor[:3]):
+        # Everybody else turned the same way: the reference did. (Rotation only: a weakly seen
+        # translation, e.g. along a corridor, drifts for a whole chain of cameras at once.)
+        moved[reference] = True
+    return {n: (moved[n], change[n]) for n in change}
 
 
 def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:
@@ -66,18 +95,16 @@ def replay_validate(
         warnings += [w for w in dataset.warnings if w not in warnings]
         v = validate(dataset, calibration, tol, stage=stage)
         warnings += [w for w in v.warnings if w not in warnings]
-        corrections.append(v.corrections)
-        for name, entry in v.cameras.items():
-            # What moved since the first window: static depth bias cancels in this difference.
-            rot, trans = pose_change(poses.invert(corrections[0][name]) @ v.corrections[name])
-            entry["change_rotation_deg"], entry["change_translation_mm"] = round(rot, 4), round(trans, 2)
-            # A direction the data barely sees (e.g. along a corridor) wanders between windows: the limit
-            # grows with the camera's worst-axis uncertainty (3σ of a difference of two estimates).
-            rot_limit = max(tol.change_rotation_deg, 3 * np.sqrt(2) * entry.get("sigma_rotation_deg", 0.0))
-            trans_limit = max(tol.change_translation_mm, 3 * np.sqrt(2) * entry.get("sigma_translation_mm", 0.0))
-            if rot > rot_limit or trans > trans_limit:
+        corrections.append(v)
+        for name, (moved_now, change) in _moved_since_first(corrections[0], v, tol, calibration.reference).items():
+            entry = v.cameras[name]
+            entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)
+            entry["change_translation_mm"] = round(float(np.linalg.norm(change[3:])), 2)
+            if moved_now:
                 entry["holds"] = False
-                entry["why"] = entry["why"] + [f"changed by {rot:.2f}° / {trans:.1f} mm since {spans[0][0]:.1f} s"]
+                entry["why"] = entry["why"] + [
+                    f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {spans[0][0]:.1f} s"
+                ]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
 
     moved: dict[str, dict[str, Any]] = {}
@@ -89,8 +116,9 @@ def replay_validate(
             last = results[-1]["cameras"][name]
             moved[name] = {
                 "since_s": results[since]["start_s"],
-                "rotation_deg": last["correction_rotation_deg"],
-                "translation_mm": last["correction_translation_mm"],
+                # By how much: the change since the first window, or the correction if it was off from the start.
+                "rotation_deg": last["change_rotation_deg"] if since > 0 else last["correction_rotation_deg"],
+                "translation_mm": last["change_translation_mm"] if since > 0 else last["correction_translation_mm"],
                 "why": last["why"],
             }
     others = [n for n in calibration.world_from_sensor if n != calibration.reference]

@@ -63,3 +63,12 @@ def test_replay_of_a_clean_recording_holds(scene, tmp_path):
     truth = tmp_path / "truth.json"
     truth.write_text(json.dumps(truth_json(scene)))
     assert main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-q"]) == 0
+
+
+def test_replay_names_a_knocked_reference_camera(scene, tmp_path):
+    rec = tmp_path / "ref.mcap"
+    write_scene_mcap(scene, rec, knock_camera="cam0", knock_at=0.5)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps(truth_json(scene)))
+    assert main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-o", str(tmp_path), "-q"]) == 1
+    assert "cam0" in json.loads((tmp_path / "validation.json").read_text())["moved"]
