@@ -87,7 +87,7 @@ def replay_validate(
     duration = float(info["duration_s"] or 0.0)
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
-    results, warnings, corrections = [], [], []
+    results, warnings, checks = [], [], []
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
@@ -95,8 +95,8 @@ def replay_validate(
         warnings += [w for w in dataset.warnings if w not in warnings]
         v = validate(dataset, calibration, tol, stage=stage)
         warnings += [w for w in v.warnings if w not in warnings]
-        corrections.append(v)
-        for name, (moved_now, change) in _moved_since_first(corrections[0], v, tol, calibration.reference).items():
+        checks.append(v)
+        for name, (moved_now, change) in _moved_since_first(checks[0], v, tol, calibration.reference).items():
             entry = v.cameras[name]
             entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)
             entry["change_translation_mm"] = round(float(np.linalg.norm(change[3:])), 2)

@@ -50,9 +50,7 @@ class Validation:
     pairs: list[dict[str, Any]]
     moved: list[str]
     warnings: list[str] = field(default_factory=list)
-    corrections: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # calibrated_from_refined per camera
     refined: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # world_from_camera where the data puts it
-    sigma: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # per camera, 1σ of [rx, ry, rz (°), tx, ty, tz (mm)]
 
     def to_json(self) -> dict:
         return validation_document(self.holds, self.moved, self.warnings, cameras=self.cameras, pairs=self.pairs)
@@ -106,13 +104,8 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
         for e in (icp.edges if icp else [])
     ]
     warnings = [w.message for w in result.warnings]
-    corrections = {
-        n: poses.invert(result.initial_rig.world_from_camera[n]) @ result.rig.world_from_camera[n] for n in result.rig.names
-    }
-    sigma = {
-        n: np.array(u["rotation_deg"] + u["translation_mm"], dtype=float) for n, u in result.uncertainty.items() if u
-    }
-    return Validation(not moved, cameras, pairs, moved, warnings, corrections, dict(result.rig.world_from_camera), sigma)
+    return Validation(not moved, cameras, pairs, moved, warnings, dict(result.rig.world_from_camera))
+
 
 def write_validation(path: str | Path, validation: Validation) -> Path:
     return write_text(path, json.dumps(validation.to_json(), indent=2) + "\n")
