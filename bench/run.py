@@ -169,6 +169,33 @@ def _f(value, digits=3):
     return "–" if value is None else f"{value:.{digits}f}"
 
 
+def accuracy_svg(cases: list[Case], width: int = 760) -> str:
+    """Worst relative translation error per case, rigcal vs the Open3D recipe (log scale, mm)."""
+    rows = [c for c in cases if c.group == "accuracy" and "failed" not in c.results.get("rigcal", {"failed": 1})]
+    bar_h, left, top = 16, 300, 30
+    height = top + len(rows) * (2 * bar_h + 8) + 30
+    x = lambda mm: left + (width - left - 20) * np.log10(max(mm, 0.1) / 0.1) / 5.0  # noqa: E731  0.1 mm … 10 m
+    parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{width}' height='{height}' font-family='sans-serif' font-size='11'>",
+             f"<text x='{left}' y='14'>worst relative translation error (mm, log scale)</text>",
+             f"<rect x='{width - 200}' y='4' width='10' height='10' fill='#1f77b4'/><text x='{width - 185}' y='13'>rigcal</text>",
+             f"<rect x='{width - 130}' y='4' width='10' height='10' fill='#bbb'/><text x='{width - 115}' y='13'>Open3D recipe</text>"]
+    for tick in (1, 10, 100, 1000):
+        parts.append(f"<line x1='{x(tick):.1f}' y1='{top - 4}' x2='{x(tick):.1f}' y2='{height - 24}' stroke='#eee'/>"
+                     f"<text x='{x(tick) - 8:.1f}' y='{height - 10}'>{tick}</text>")
+    y = top
+    for c in rows:
+        parts.append(f"<text x='4' y='{y + bar_h + 4}'>{c.name}</text>")
+        for key, colour in (("rigcal", "#1f77b4"), ("recipe", "#bbb")):
+            r = c.results.get(key)
+            if r and "translation_mm" in r:
+                parts.append(f"<rect x='{left}' y='{y}' width='{x(r['translation_mm']) - left:.1f}' height='{bar_h - 2}' fill='{colour}'/>"
+                             f"<text x='{x(r['translation_mm']) + 4:.1f}' y='{y + bar_h - 4}'>{r['translation_mm']:.1f}</text>")
+            y += bar_h
+        y += 8
+    parts.append("</svg>")
+    return "".join(parts)
+
+
 def render_validation(rows: list[dict]) -> list[str]:
     if not rows:
         return []
@@ -209,6 +236,8 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "is the error the data itself allows. The noise-free rows show the method without that limit.",
         "",
         "## Accuracy and speed against the Open3D recipe",
+        "",
+        "![worst translation error per case, rigcal and the Open3D recipe](bench_accuracy.svg)",
         "",
         "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | error ratio (trans) | speed ratio |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
@@ -266,6 +295,7 @@ def main() -> int:
         cases = [Case(c["name"], group=c["group"], real=c["name"].removeprefix("real: ") if c["name"].startswith("real: ") else None,
                       results={k: v for k, v in c.items() if k not in ("name", "group")}) for c in saved["cases"]]
         args.out.write_text(render(cases, False, saved["validation"]))
+        (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
         print(f"wrote {args.out}")
         return 0
 
@@ -287,6 +317,7 @@ def main() -> int:
     (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep}, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(render(cases, args.quick, sweep))
+    (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {args.out}")
     return 0
 
