@@ -1,5 +1,5 @@
 """MCAP recordings: ROS 2 and Foxglove round trips, tf chaining, time windows, knocks, export,
-one-line errors for bad files, and the real recordings in ../shared/realdata/mcap."""
+one-line errors for bad files, and the real recordings of the shared real-data folder beside the repository."""
 
 from __future__ import annotations
 
