@@ -12,8 +12,8 @@ from rigcal.rig import Dataset
 from rigcal.stages import StageContext, available_stages
 from rigcal_icp import IcpConfig, IcpStage
 from rigcal_icp.band import BandCloud
-from rigcal_icp.coarse import coarse_align, coarse_inputs
-from rigcal_icp.config import CoarseConfig, EdgeConfig, FineConfig, GraphConfig
+from rigcal_icp.coarse import coarse_align
+from rigcal_icp.config import EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.fine import Level, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
