@@ -110,6 +110,10 @@ def _print_result(result, written: dict) -> None:
     out.print(table)
     for w in result.warnings:
         out.print(f"[yellow]warning[/yellow] ({w.stage}): {w.message}")
+    flagged = {n: f for n, f in result.flags.items() if f}
+    if flagged:
+        out.print(f"[red]{len(flagged)} camera(s) not fully calibrated: "
+                  + "; ".join(f"{n} ({', '.join(f)})" for n, f in flagged.items()) + "[/red]")
     for kind, path in written.items():
         out.print(f"{kind:>12}: {path}")
 

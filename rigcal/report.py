@@ -166,11 +166,18 @@ def residual_histograms(result, max_pairs: int = 12) -> str:
 
 def render_report(result) -> str:
     failed = sorted({n for r in result.reports for n in r.failed})
+    partial = sorted(n for n, flags in result.flags.items() if flags and n not in failed)
     verdict = (
         f"<p class='bad'>{len(failed)} camera(s) could not be calibrated and were left unchanged: {_e(', '.join(failed))}</p>"
         if failed
-        else "<p class='ok'>Every camera was calibrated.</p>"
+        else ("<p class='ok'>Every camera was calibrated.</p>" if not partial else "")
     )
+    if partial:
+        verdict += (
+            f"<p class='bad'>{len(partial)} camera(s) are only partly determined by the data: "
+            + ", ".join(f"{_e(n)} ({_e(', '.join(result.flags[n]))})" for n in partial)
+            + ". Their poses along the directions named in the warnings are not to be trusted; see the σ columns.</p>"
+        )
     warnings = "".join(
         f"<div class='warn'><b>{_e(w.stage)}</b>: {_e(w.message)}</div>" for w in result.warnings
     ) or "<p>No warnings.</p>"

@@ -45,6 +45,7 @@ def test_report_says_what_to_check(report):
     path, result = report
     html = path.read_text()
     assert "cam3" in html and "could not be calibrated" in html
+    assert "Every camera was calibrated" not in html
     assert "sees no usable floor" in html  # the warning in plain words
     for name in result.rig.names:
         assert name in html
