@@ -90,19 +90,14 @@ def _print_result(result, written: dict) -> None:
     table = Table(title=f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}")
     for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot, worst axis (°)", "σ trans, worst axis (mm)", "flags"):
         table.add_column(col, justify="left" if col in ("camera", "flags") else "right")
-    import numpy as np
-
-    from . import poses
-
     for name in result.rig.names:
-        before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
-        delta = poses.invert(before) @ after
+        rotation_deg, translation_mm = result.correction(name)
         unc = result.uncertainty.get(name) or {}
         fmt = lambda v: "–" if v is None else f"{max(v):.3g}"  # noqa: E731
         table.add_row(
             name,
-            f"{poses.rotation_angle_deg(delta[:3, :3]):.3f}",
-            f"{1000 * np.linalg.norm(after[:3, 3] - before[:3, 3]):.1f}",
+            f"{rotation_deg:.3f}",
+            f"{translation_mm:.1f}",
             fmt(unc.get("rotation_deg")),
             fmt(unc.get("translation_mm")),
             ", ".join(result.flags.get(name, [])),
@@ -171,13 +166,9 @@ def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) ->
 
 
 def _export_mcap(path: Path, result, world_frame: str) -> Path:
-    from . import poses
     from .io.mcap import export_mcap
 
-    band = {}
-    for name, cloud in result.cache.get("camera_points", {}).items():
-        pts = poses.transform_points(result.rig.world_from_camera[name], cloud.points[:: max(1, len(cloud) // 20000)])
-        band[name] = pts[(pts[:, 1] > -0.05) & (pts[:, 1] < 0.30)]
+    band = {name: result.band_points(name, max_points=2000) for name in result.rig.names}
     frame_ids = result.dataset.meta.get("mcap", {}).get("frame_ids")
     export_mcap(path, result.rig, band_points=band, world_frame=world_frame, frame_ids=frame_ids)
     return path

@@ -16,15 +16,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
-from . import __version__
+from . import __version__, poses
 from .errors import InputError
 from .io import read_dataset
 from .io.calibration import Calibration, read_calibration, write_calibration
 from .io.colmap import update_colmap_model, write_rig_config
 from .rig import Dataset, Rig
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
+from .unproject import UnprojectConfig, unproject
+
+BAND_Y = (-0.05, 0.30)  # the near-floor band for figures and exports, metres above the floor
 
 
 @dataclass
@@ -45,6 +49,26 @@ class RefineResult:
     @property
     def stages(self) -> list[str]:
         return [r.name for r in self.reports]
+
+    def correction(self, name: str) -> tuple[float, float]:
+        """How far a camera moved from its initial pose: rotation (degrees), camera centre (millimetres)."""
+        before, after = self.initial_rig.world_from_camera[name], self.rig.world_from_camera[name]
+        delta = poses.invert(before) @ after
+        return poses.rotation_angle_deg(delta[:3, :3]), 1000.0 * float(np.linalg.norm(after[:3, 3] - before[:3, 3]))
+
+    def band_points(self, name: str, rig: Rig | None = None, max_points: int | None = None) -> np.ndarray:
+        """World points of a camera's near-floor band (``BAND_Y``) under ``rig`` (default: the refined rig).
+
+        Taken from the camera points the stages cached (unprojected here if
+        none were), thinned to about ``max_points`` before the transform.
+        """
+        cloud = self.cache.get("camera_points", {}).get(name)
+        if cloud is None:
+            sensor = self.dataset.rig.sensors[name]
+            cloud = unproject(sensor, self.dataset.observations[name], UnprojectConfig(stride=max(1, sensor.intrinsics.width // 320)))
+        step = 1 if max_points is None else max(1, len(cloud) // (10 * max_points))
+        pts = poses.transform_points((rig or self.rig).world_from_camera[name], cloud.points[::step])
+        return pts[(pts[:, 1] >= BAND_Y[0]) & (pts[:, 1] <= BAND_Y[1])]
 
 
 def load_config(path: str | Path | None) -> dict[str, dict]:

@@ -16,7 +16,6 @@ import numpy as np
 
 from . import poses
 from .io.atomic import write_text
-from .unproject import unproject
 
 PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 CSS = """
@@ -56,15 +55,7 @@ def _table(headers: list[str], rows: list[list], left: int = 1) -> str:
 
 def _band_points(result, rig, name: str, max_points: int = 1500) -> np.ndarray:
     """World XZ of near-floor points of one camera (subsampled), for the top-down view."""
-    cached = result.cache.get("camera_points", {}).get(name)
-    if cached is None:
-        sensor, obs = result.dataset.rig.sensors[name], result.dataset.observations[name]
-        stride = max(1, sensor.intrinsics.width // 160)
-        from .unproject import UnprojectConfig
-
-        cached = unproject(sensor, obs, UnprojectConfig(stride=stride))
-    pts = poses.transform_points(rig.world_from_camera[name], cached.points[:: max(1, len(cached) // (20 * max_points))])
-    pts = pts[(pts[:, 1] > -0.1) & (pts[:, 1] < 0.35)]
+    pts = result.band_points(name, rig, max_points=2 * max_points)
     if len(pts) > max_points:
         pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
     return pts[:, [0, 2]]
@@ -96,11 +87,9 @@ def topdown_svg(result, rig, title: str, size: int = 480) -> str:
 def _band_cloud(result, rig, name: str, voxel: float = 0.04):
     import open3d as o3d
 
-    cached = result.cache.get("camera_points", {}).get(name)
-    if cached is None:
+    if "camera_points" not in result.cache:
         return None
-    pts = poses.transform_points(rig.world_from_camera[name], cached.points[:: max(1, len(cached) // 30000)])
-    pts = pts[(pts[:, 1] > -0.05) & (pts[:, 1] < 0.30)]
+    pts = result.band_points(name, rig, max_points=3000)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
     return pcd
@@ -185,13 +174,11 @@ def render_report(result) -> str:
     cam_rows = []
     for name in result.rig.names:
         before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
-        delta = poses.invert(before) @ after
         unc = result.uncertainty.get(name) or {}
         cam_rows.append(
             [
                 name + (" (reference)" if name == result.rig.reference else ""),
-                poses.rotation_angle_deg(delta[:3, :3]),
-                1000 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])),
+                *result.correction(name),
                 poses.yaw_deg(after[:3, :3]) - poses.yaw_deg(before[:3, :3]),
                 1000 * float(after[1, 3] - before[1, 3]),
                 unc.get("rotation_deg"),

@@ -19,7 +19,6 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field
 
-from . import poses
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .pipeline import refine
@@ -69,11 +68,10 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
     icp = next((r for r in result.reports if r.name == "icp"), None)
     cameras, moved = {}, []
     for name in result.rig.names:
-        before, after = result.initial_rig.world_from_camera[name], result.rig.world_from_camera[name]
-        delta = poses.invert(before) @ after
+        rotation_deg, translation_mm = result.correction(name)
         entry: dict[str, Any] = {
-            "correction_rotation_deg": round(poses.rotation_angle_deg(delta[:3, :3]), 4),
-            "correction_translation_mm": round(1000 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])), 2),
+            "correction_rotation_deg": round(rotation_deg, 4),
+            "correction_translation_mm": round(translation_mm, 2),
             "flags": result.flags.get(name, []),
         }
         unc = result.uncertainty.get(name)

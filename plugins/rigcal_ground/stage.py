@@ -94,29 +94,28 @@ class GroundStage:
         ctx: StageContext, report: StageReport, choice: FloorChoice, candidates: dict[str, list[FloorCandidate]]
     ) -> None:
         for name in choice.no_floor:
-            ctx.warn(
-                "ground",
+            _leave_unchanged(
+                ctx, report, name, "no_floor",
                 f"camera '{name}' sees no usable floor (no large, near-horizontal surface below it); "
                 "it was left as it was and is not levelled",
-                name,
+                candidates=0,
             )
-            ctx.flag(name, "no_floor")
-            report.failed.append(name)
-            report.cameras[name] = {"status": "no_floor", "candidates": 0}
         for name, offset in choice.inconsistent.items():
-            ctx.warn(
-                "ground",
+            _leave_unchanged(
+                ctx, report, name, "floor_inconsistent",
                 f"camera '{name}' sees a horizontal surface {offset * 100:+.0f} cm from the floor the other "
                 "cameras agree on (a table top or a step?) and no floor; it was left as it was",
-                name,
+                offset_from_consensus_m=round(offset, 4),
+                candidates=len(candidates[name]),
             )
-            ctx.flag(name, "floor_inconsistent")
-            report.failed.append(name)
-            report.cameras[name] = {
-                "status": "floor_inconsistent",
-                "offset_from_consensus_m": round(offset, 4),
-                "candidates": len(candidates[name]),
-            }
+
+
+def _leave_unchanged(ctx: StageContext, report: StageReport, name: str, status: str, why: str, **figures) -> None:
+    """A camera the stage cannot level: warned about by name, flagged, listed as failed, not moved."""
+    ctx.warn("ground", why, name)
+    ctx.flag(name, status)
+    report.failed.append(name)
+    report.cameras[name] = {"status": status, **figures}
 
 
 def _fit_json(fit: PlaneFit, candidate: FloorCandidate) -> dict:

@@ -91,8 +91,7 @@ def calibration_document(result) -> dict[str, Any]:
     sensors = {}
     for name, sensor in rig.sensors.items():
         intr = sensor.intrinsics
-        initial = result.initial_rig.world_from_camera[name]
-        delta = poses.invert(initial) @ rig.world_from_camera[name]
+        rotation_deg, translation_mm = result.correction(name)
         sensors[name] = {
             "world_from_sensor": _rounded(rig.world_from_camera[name]),
             "cam_from_rig": _rounded(rig.cam_from_rig(name)),
@@ -101,10 +100,7 @@ def calibration_document(result) -> dict[str, Any]:
             "height": intr.height,
             "model": sensor.model,
             "uncertainty": result.uncertainty.get(name),
-            "correction": {
-                "rotation_deg": round(poses.rotation_angle_deg(delta[:3, :3]), 6),
-                "translation_mm": round(1000.0 * float(np.linalg.norm(rig.world_from_camera[name][:3, 3] - initial[:3, 3])), 3),
-            },
+            "correction": {"rotation_deg": round(rotation_deg, 6), "translation_mm": round(translation_mm, 3)},
             "flags": result.flags.get(name, []),
         }
     return {
