@@ -48,7 +48,7 @@ def _graph(seed=0, n=4, info=None):
         for b in names[i + 1 :]:
             z = poses.invert(truth[b]) @ truth[a]
             centre = 0.5 * (truth[a][:3, 3] + truth[b][:3, 3]) - np.array([0.0, 2.0, 0.0])
-            edges.append(Edge(a, b, z, info, centre))
+            edges.append(Edge(a, b, z, info, centre, truth[b]))  # information as seen at the true poses
     return names, truth, initial, edges
 
 
@@ -73,7 +73,7 @@ def test_graph_down_weights_one_bad_edge():
     names, truth, initial, edges = _graph(seed=1)
     bad = 1
     e = edges[bad]
-    edges[bad] = Edge(e.source, e.target, poses.make_pose(poses.so3_exp([0, 0.05, 0]), [0.10, 0, 0]) @ e.measurement, e.information, e.center)
+    edges[bad] = Edge(e.source, e.target, poses.make_pose(poses.so3_exp([0, 0.05, 0]), [0.10, 0, 0]) @ e.measurement, e.information, e.center, e.anchor)
     tested = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
     assert tested.rejected == [bad] and tested.edge_weights[bad] == 0.0
     assert tested.innovation[bad] > 10 and max(v for k, v in enumerate(tested.innovation) if k != bad) < 1
@@ -95,7 +95,7 @@ def test_graph_pitch_roll_prior_weight():
     c2 = names[2]
     tilted = {**truth, c2: truth[c2].copy()}
     tilted[c2][:3, :3] = poses.so3_exp([np.radians(0.2), 0.0, 0.0]) @ truth[c2][:3, :3]
-    edges = [Edge(e.source, e.target, poses.invert(tilted[e.target]) @ tilted[e.source], e.information, e.center) for e in edges]
+    edges = [Edge(e.source, e.target, poses.invert(tilted[e.target]) @ tilted[e.source], e.information, e.center, e.anchor) for e in edges]
     free = solve(truth, names[0], edges, GraphConfig(prior_weight=0.0))
     held = solve(truth, names[0], edges, GraphConfig(prior_weight=1.0, prior_std_deg=0.05))
     tilt_free = poses.tilt_deg(free.poses[c2], truth[c2])
@@ -111,20 +111,69 @@ def test_graph_unobserved_direction_and_unconnected_camera_stay():
     initial = {n: truth[n] if k == 0 else poses.compose(truth[n], off) for k, n in enumerate(names)}
     floor_only = np.zeros((6, 6))
     floor_only[np.ix_([0, 2, 4], [0, 2, 4])] = np.diag([1e6, 1e6, 1e5])  # sees rx, rz, ty only
-    edges = [Edge(names[0], names[1], edges[0].measurement, floor_only, edges[0].center)]
+    edges = [Edge(names[0], names[1], edges[0].measurement, floor_only, edges[0].center, edges[0].anchor)]
     result = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
     moved = poses.invert(initial[names[1]]) @ result.poses[names[1]]
     before = initial[names[1]]
     after = result.poses[names[1]]
     turned = poses.so3_log(after[:3, :3] @ before[:3, :3].T)  # world-frame rotation the solver applied
     assert abs(np.degrees(turned[1])) < 0.05 < np.degrees(np.linalg.norm(turned[[0, 2]]))  # tilt fixed, yaw (2° off) left
-    assert np.allclose(after[[0, 2], 3], before[[0, 2], 3], atol=1e-9)
+    # x and z (5 and 4 cm off) stay where they were.
+    assert np.allclose(after[[0, 2], 3], before[[0, 2], 3], atol=1e-7)
     assert abs(after[1, 3] - truth[names[1]][1, 3]) < 1e-6  # height is observed
     assert not np.allclose(moved, np.eye(4))
     assert result.unconnected == [names[2]]
     assert np.array_equal(result.poses[names[2]], initial[names[2]])
     std = np.sqrt(np.diag(result.covariance[names[1]]))
     assert std[1] > np.radians(5) and std[3] > 0.5 and std[4] < 0.01  # yaw and x unobserved, height observed
+
+
+def test_edge_residual_is_gauge_free_and_its_jacobians_are_exact():
+    """The residual depends on the relative pose only; the analytic Jacobians match finite differences."""
+    from rigcal_icp.posegraph import _update, edge_jacobians, edge_residual
+
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        xi, xj, anchor, common = (_random_pose(rng, 40.0, 2.0) for _ in range(4))
+        edge = Edge("a", "b", _random_pose(rng, 30.0, 1.0), np.eye(6), rng.normal(size=3), anchor)
+        assert np.allclose(edge_residual(edge, common @ xi, common @ xj), edge_residual(edge, xi, xj), atol=1e-12)
+        _, ji, jj = edge_jacobians(edge, xi, xj)
+        for jac, moved in ((ji, lambda d: (_update(xi, d), xj)), (jj, lambda d: (xi, _update(xj, d)))):
+            h = 1e-6
+            numeric = np.column_stack(
+                [(edge_residual(edge, *moved(h * u)) - edge_residual(edge, *moved(-h * u))) / (2 * h) for u in np.eye(6)]
+            )
+            assert np.allclose(jac, numeric, atol=1e-8)
+
+
+def test_graph_unobserved_offset_does_not_leak_when_the_pair_turns_together():
+    """A pair corrected by 5° together, whose edge cannot see the along-corridor offset (left 40 cm off in
+    its measurement), still gets its observed directions exactly: the unseen direction turns with it."""
+    names, truth, _, _ = _graph(seed=4, n=3)
+    a, b, c = names
+    turn = poses.make_pose(poses.so3_exp(np.radians([0.0, 5.0, 0.0])), [0.3, 0.0, -0.2])
+    initial = {a: truth[a], b: turn @ truth[b], c: turn @ truth[c]}  # b and c wrong together
+    full = np.diag([1e6, 1e6, 1e6, 1e5, 1e5, 1e5])
+    no_z = full.copy()
+    no_z[5, 5] = 0.0
+    centre = 0.5 * (truth[b][:3, 3] + truth[c][:3, 3]) - np.array([0.0, 2.0, 0.0])
+
+    def measured(src, dst, info, slide=None):
+        # As the pair registers it at the initial poses: the world correction of the source band, its
+        # unseen part replaced by ``slide``; the edge is anchored at the target's initial pose.
+        correction = initial[dst] @ poses.invert(truth[dst]) @ truth[src] @ poses.invert(initial[src])
+        xi = log_about(correction, centre)
+        if slide is not None:
+            xi[5] = slide
+        return Edge(src, dst, poses.invert(initial[dst]) @ exp_about(xi, centre) @ initial[src], info, centre, initial[dst])
+
+    edges = [measured(b, a, full), measured(c, b, no_z, slide=0.4)]
+    result = solve(initial, a, edges, GraphConfig(prior_weight=0.0, consistency_test=False))
+    assert _rotation_deg(result.poses[b], truth[b]) < 1e-6 and np.linalg.norm(result.poses[b][:3, 3] - truth[b][:3, 3]) < 1e-6
+    assert _rotation_deg(result.poses[c], truth[c]) < 1e-5  # no leak of the 40 cm into rotation ...
+    unseen = turn[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the edge's blind direction, turned back with the pair
+    left = result.poses[c][:3, 3] - truth[c][:3, 3]
+    assert np.linalg.norm(left - (left @ unseen) * unseen) < 1e-5  # ... nor into any seen direction
 
 
 # --- Hessian and degeneracy ---------------------------------------------------------

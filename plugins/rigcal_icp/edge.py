@@ -52,7 +52,7 @@ class PairOutcome:
     def edge(self, world_from_source: np.ndarray, world_from_target: np.ndarray) -> Edge:
         """The pose-graph edge: measured ``target_from_source`` with this pair's information."""
         measurement = poses.invert(world_from_target) @ self.correction @ world_from_source
-        return Edge(self.pair.source, self.pair.target, measurement, self.information, self.center)
+        return Edge(self.pair.source, self.pair.target, measurement, self.information, self.center, world_from_target)
 
     def to_json(self) -> dict:
         m = self.fine.matches
@@ -151,13 +151,15 @@ def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: Ic
 def motion_bound(config: IcpConfig, source_center: np.ndarray, target_center: np.ndarray) -> tuple[float, float]:
     """Largest plausible correction of a pair: rotation (degrees), displacement of the source camera (metres).
 
-    Both cameras are uncertain by the coarse section's initial uncertainty; the
-    target's rotation error also moves the source by its lever arm.
+    Each camera can be wrong by up to the coarse section's initial uncertainty,
+    and the two errors can point opposite ways, so the pair's correction can
+    reach twice that; the target's rotation error also moves the source by its
+    lever arm.
     """
     c, e = config.coarse, config.edges
     baseline = float(np.linalg.norm(np.asarray(source_center) - np.asarray(target_center)))
-    max_rot = e.max_motion_factor * np.sqrt(2.0) * c.initial_rotation_deg
-    max_disp = e.max_motion_factor * (np.sqrt(2.0) * c.initial_translation_m + np.radians(c.initial_rotation_deg) * baseline)
+    max_rot = e.max_motion_factor * 2.0 * c.initial_rotation_deg
+    max_disp = e.max_motion_factor * (2.0 * c.initial_translation_m + np.radians(c.initial_rotation_deg) * baseline)
     return float(max_rot), float(max_disp)
 
 

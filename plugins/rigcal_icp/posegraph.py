@@ -16,12 +16,19 @@ displacement of the camera centre along world x/y/z.
 
 Edge ``i → j`` carries the measured ``j_from_i`` (``Z``), a world point ``c``
 (the overlap's centroid) and its information ``Λ`` in the world tangent about
-``c``. Its residual is the misalignment that is left between the two bands::
+``c``, all as they were when the pair was registered with the target at
+``A = world_from_target`` then. Its residual is the misalignment that is left
+between the two bands, carried along with the target camera::
 
-    D = X_j · Z · X_i⁻¹,   e = log_c(D)     (zero when the poses agree with Z)
+    D = A · Z · X_i⁻¹ X_j · A⁻¹,   e = log_c(D)   (zero when the poses agree with Z)
 
-so ``eᵀΛe`` is the quadratic model of the pair's own point-to-plane cost.
-Directions an edge cannot see have zero information and exert no pull.
+so ``eᵀΛe`` is the quadratic model of the pair's own point-to-plane cost. It
+depends only on the relative pose ``X_j⁻¹ X_i``: when both cameras turn
+together (a 5° yaw correction of the pair) the directions the pair cannot see
+turn with them, instead of staying put in the world and letting a large
+unobserved offset (half a metre along a corridor) leak into the observed
+directions. Directions an edge cannot see have zero information and exert no
+pull.
 
 Robustness: first an innovation test (each edge that closes a loop against
 the poses the other edges predict, 99.9 %; the worst offender is cut out and
@@ -38,7 +45,7 @@ uncertainty, so they are flagged rather than invented.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -58,6 +65,7 @@ class Edge:
     measurement: np.ndarray  # target_from_source (camera j from camera i), 4×4
     information: np.ndarray  # 6×6, world tangent [r, t] about ``center``
     center: np.ndarray  # world point the tangent is taken about
+    anchor: np.ndarray | None = None  # world_from_target when measured (None: the target's initial pose in the solve)
 
     @property
     def dof(self) -> int:
@@ -114,26 +122,37 @@ def _update(pose: np.ndarray, xi: np.ndarray) -> np.ndarray:
     return out
 
 
+def _misalignment(edge: Edge, xi: np.ndarray, xj: np.ndarray) -> np.ndarray:
+    """``D = A·Z·X_i⁻¹·X_j·A⁻¹``: what is left between the two bands, in the frame the edge was measured in."""
+    return edge.anchor @ edge.measurement @ poses.invert(xi) @ xj @ poses.invert(edge.anchor)
+
+
 def edge_residual(edge: Edge, xi: np.ndarray, xj: np.ndarray) -> np.ndarray:
-    return log_about(xj @ edge.measurement @ poses.invert(xi), edge.center)
+    return log_about(_misalignment(edge, xi, xj), edge.center)
 
 
 def edge_jacobians(edge: Edge, xi: np.ndarray, xj: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Residual and its Jacobians w.r.t. the updates of node i and node j."""
-    d = xj @ edge.measurement @ poses.invert(xi)
+    """Residual and its Jacobians w.r.t. the updates of node i and node j.
+
+    A node update ``U`` (rotation ``r`` about the camera centre ``o``, then
+    ``t``) enters as ``D·V_i⁻¹·V_j`` with ``V = Q·U·Q⁻¹``, ``Q = A·X_j⁻¹``: a
+    rotation ``R_Q·r`` about ``Q·o`` and a shift ``R_Q·t``.
+    """
+    d = _misalignment(edge, xi, xj)
     e = log_about(d, edge.center)
-    rd = d[:3, :3]
-    jl = _jl_inv(e[:3])
-    a = edge.center - xi[:3, 3]
-    b = rd @ edge.center + d[:3, 3] - xj[:3, 3]
+    q = edge.anchor @ poses.invert(xj)
+    rq, rd = q[:3, :3], d[:3, :3]
+    jr = _jl_inv(-e[:3])  # inverse right Jacobian of SO(3)
+    oi = rq @ xi[:3, 3] + q[:3, 3]
+    oj = edge.anchor[:3, 3]
     ji = np.zeros((6, 6))
     jj = np.zeros((6, 6))
-    ji[:3, :3] = -jl @ rd
-    ji[3:, :3] = rd @ poses.hat(a)
-    ji[3:, 3:] = -rd
-    jj[:3, :3] = jl
-    jj[3:, :3] = -poses.hat(b)
-    jj[3:, 3:] = np.eye(3)
+    ji[:3, :3] = -jr @ rq
+    ji[3:, :3] = rd @ poses.hat(edge.center - oi) @ rq
+    ji[3:, 3:] = -rd @ rq
+    jj[:3, :3] = jr @ rq
+    jj[3:, :3] = -rd @ poses.hat(edge.center - oj) @ rq
+    jj[3:, 3:] = rd @ rq
     return e, ji, jj
 
 
@@ -333,6 +352,7 @@ def solve(
     ``prior_scale`` (default 1 for every camera) scales the pitch/roll prior
     per camera, e.g. 0 for a camera the ground stage could not level.
     """
+    edges = [e if e.anchor is not None else replace(e, anchor=initial[e.target]) for e in edges]
     active = list(range(len(edges)))
     rejected: list[int] = []
     scores = [float("nan")] * len(edges)
