@@ -348,8 +348,10 @@ def test_stage_noise_free_small(noise_free_small):
     assert before.rotation_deg > 0.5
     assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0  # 640×360: fewer points than HD720
     assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5
-    pair_messages = [m for m in messages if "↔" in m]
-    assert len(pair_messages) == len([e for e in report.edges if e["status"] != "skipped"]) >= 4
+    registered = len([e for e in report.edges if e["status"] != "skipped"])
+    assert len([m for m in messages if m.startswith("icp: pair") and "↔" in m]) == registered >= 4
+    assert len([m for m in messages if m.startswith("icp: refining pair")]) == registered  # second round
+    assert report.summary["rounds"] == 2
     for edge in report.edges:
         if edge["status"] == "skipped":
             continue
@@ -362,12 +364,31 @@ def test_stage_noise_free_small(noise_free_small):
     assert report.summary["pairs_accepted"] >= 4
 
 
-def test_stage_hd720_noise_free_meets_the_target():
-    scene, ctx = _scene(scene="noise-free", frames=1)
+@pytest.mark.parametrize("rot, trans", [(1.0, 0.025), (3.0, 0.10)])
+def test_stage_hd720_noise_free_meets_the_target(rot, trans):
+    scene, ctx = _scene(scene="noise-free", frames=1, init_rotation_deg=rot, init_translation_m=trans)
     IcpStage().run(ctx, IcpConfig())
     worst = _worst(ctx, scene)
     assert worst.rotation_deg < 0.005 and worst.translation_mm < 1.0
     assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5
+
+
+def test_basin_from_3deg_10cm_comes_close_to_starting_at_the_truth():
+    """From ArUco's worst case (3°/10 cm) the result is nearly what starting at the truth gives: the second
+    round measures every pair again where the first pose graph put it (one round: 1.46× / 1.55×)."""
+    from rigcal.synth import SynthConfig, generate
+    from rigcal_ground import GroundStage
+
+    scene = generate(SynthConfig(scene="furnished", noise="realistic", frames=2, init_rotation_deg=3.0, init_translation_m=0.10, seed=1))
+
+    def refined(rig):
+        ctx = StageContext(Dataset(rig, scene.observations, Path("synthetic")))
+        GroundStage().run(ctx, GroundStage.Config())
+        IcpStage().run(ctx, IcpConfig())
+        return _worst(ctx, scene)
+
+    start, truth = refined(scene.initial), refined(scene.truth)
+    assert start.rotation_deg < 1.2 * truth.rotation_deg and start.translation_mm < 1.35 * truth.translation_mm
 
 
 @pytest.mark.parametrize(

@@ -76,6 +76,7 @@ class BandPoints:
     depth: np.ndarray  # (N,) depth along the optical axis
     center: np.ndarray  # (3,)
     focal_baseline: float  # f·b of the camera, pixels·metres
+    exact: bool = False  # the camera's measured floor noise is below ``pool_min_noise_m``: (nearly) exact depth
 
 
 def pooled_sigma(sigma: np.ndarray, count: np.ndarray, correlation: float) -> np.ndarray:
@@ -201,7 +202,7 @@ def local_geometry(points: np.ndarray, radius: float, max_nn: int) -> tuple[np.n
     return eigvec[:, :, 0], np.clip(eigval, 0.0, None)
 
 
-def planar_mask(eigval: np.ndarray, depth: np.ndarray, normals: np.ndarray, config: BandConfig) -> np.ndarray:
+def planar_mask(eigval: np.ndarray, depth: np.ndarray, normals: np.ndarray, config: BandConfig, exact: bool = False) -> np.ndarray:
     """Neighbourhoods that are planar: thin for their size, or no thicker than the camera's noise at their range.
 
     A far wall's points are noisy, so its relative thickness can exceed a
@@ -209,11 +210,14 @@ def planar_mask(eigval: np.ndarray, depth: np.ndarray, normals: np.ndarray, conf
     what the noise explains, which a corner's is not. The noise is measured,
     not modelled: the floor is a plane, so the thickness of floor
     neighbourhoods against depth² gives this camera's actual noise law
-    (≈ 0 for exact depth, where only thin neighbourhoods pass).
+    (≈ 0 for exact depth, where only thin neighbourhoods pass). With exact
+    depth, "thin" is judged by ``exact_surface_variation``: there nothing but a
+    corner's few stray points can thicken a neighbourhood, and they tilt its
+    normal by a degree or two, enough to turn a pair by 0.02°.
     """
     thickness = np.sqrt(eigval[:, 0])
     total = np.maximum(eigval.sum(axis=1), 1e-18)
-    thin = eigval[:, 0] / total <= config.max_surface_variation
+    thin = eigval[:, 0] / total <= (config.exact_surface_variation if exact else config.max_surface_variation)
     floor = np.abs(normals[:, 1]) >= np.cos(np.radians(10.0))
     if config.noise_planarity <= 0 or floor.sum() < 50:
         return thin
@@ -256,7 +260,7 @@ def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_no
     # Orient towards the camera: a surface is seen from its front.
     flip = np.einsum("ij,ij->i", normals, band.center - points) < 0
     normals[flip] *= -1.0
-    planar = planar_mask(eigval, depth, normals, config)
+    planar = planar_mask(eigval, depth, normals, config, band.exact)
     is_floor = np.abs(normals[:, 1]) >= np.cos(np.radians(config.floor_normal_deg))
     snap_normals(normals, config.snap_normals_deg)
     cloud = BandCloud(points, normals, sigma, bias, np.ones(n), is_floor, band.center, voxel_size)
@@ -306,4 +310,5 @@ def camera_band(
     noise = floor_noise(cam, world_from_camera, floor_y) * config.pool_reference_depth_m**2
     pooled = pool_blocks(cam, intrinsics, block_size(intrinsics, config, noise), config)
     raw = select_band(pooled, world_from_camera, config, floor_y, intrinsics.fx * baseline_m)
+    raw.exact = noise < config.pool_min_noise_m
     return CameraBand(name, raw, [build_cloud(raw, v, config) for v in level_voxels])

@@ -48,6 +48,13 @@ class BandConfig(_Strict):
         description="reject points whose neighbourhood is not planar: smallest covariance eigenvalue over their sum "
         "(0 = perfect plane, 1/3 = isotropic); removes edges and corners whose normals are mixed",
     )
+    exact_surface_variation: float = Field(
+        0.001,
+        gt=0,
+        le=1.0 / 3.0,
+        description="max_surface_variation for a camera with (nearly) exact depth (measured floor noise below pool_min_noise_m), "
+        "where only a corner's stray points thicken a neighbourhood",
+    )
     noise_planarity: float = Field(
         3.0,
         ge=0,
@@ -215,3 +222,10 @@ class IcpConfig(_Strict):
     fine: FineConfig = Field(default_factory=FineConfig, description="fine point-to-plane / GICP stage")
     edges: EdgeConfig = Field(default_factory=EdgeConfig, description="edge information, observability, rejection")
     graph: GraphConfig = Field(default_factory=GraphConfig, description="pose graph")
+    rounds: int = Field(
+        2,
+        ge=1,
+        le=5,
+        description="registration rounds: each after the first registers every pair again, fine stage only, starting from "
+        "the previous round's pose-graph solution (a pair corrected by several degrees is measured again where it ends up)",
+    )

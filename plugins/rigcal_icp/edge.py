@@ -113,8 +113,13 @@ def overlap_center(source: Level, target: Level, transform: np.ndarray, reach: f
     return pts[near].mean(axis=0) if near.any() else pts.mean(axis=0)
 
 
-def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: IcpConfig) -> PairOutcome:
-    """Align ``source`` onto ``target`` and judge the result."""
+def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: IcpConfig, start: np.ndarray | None = None) -> PairOutcome:
+    """Align ``source`` onto ``target`` and judge the result.
+
+    With ``start`` (a correction the pose graph already found, e.g. in a
+    second round) the coarse stage is skipped and the fine stage starts
+    there; what the pair cannot see is then kept as ``start`` has it.
+    """
     started = time.perf_counter()
     max_rot, max_disp = motion_bound(config, source.band.center, target.band.center)
 
@@ -122,30 +127,41 @@ def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: Ic
         rot, disp = motion_of(transform, source.band.center)
         return rot <= max_rot and disp <= max_disp
 
-    initial = np.eye(4)
+    initial = np.eye(4) if start is None else start
     coarse = None
-    if config.coarse.enabled:
+    if config.coarse.enabled and start is None:
         coarse = coarse_align(source.coarse, target.coarse, config.coarse, plausible=plausible)
-        # Never start the fine stage from a coarse result that matches worse than no motion at all.
-        gate = config.fine.max_correspondence[0]
-        if alignment_score(source.levels[0], target.levels[0], coarse.transformation, gate, config) > alignment_score(
-            source.levels[0], target.levels[0], initial, gate, config
-        ):
-            initial = coarse.transformation
-        else:
-            coarse.used = False
-    center = overlap_center(source.levels[0], target.levels[0], initial, config.fine.max_correspondence[0])
-    fine = refine(source.levels, target.levels, initial, center, config.fine, config.edges)
+    center, fine = _fine_from(source, target, initial, config)
+    if coarse is not None:
+        # The coarse result is a hypothesis, not a given: on repetitive real structure (chair and table
+        # legs) it can slide into a wrong basin that matches better than the start did. Refine both and
+        # keep the one whose converged alignment agrees better.
+        coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
+        gate = config.fine.max_correspondence[-1]
+        finest = (source.levels[-1], target.levels[-1])
+        coarse.used = alignment_score(*finest, coarse_fine.transformation, gate, config) > alignment_score(
+            *finest, fine.transformation, gate, config
+        )
+        if coarse.used:
+            initial, center, fine = coarse.transformation, coarse_center, coarse_fine
     obs = fine.observability
     m = fine.matches
     shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
     info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
-    correction = project_about(fine.transformation, center, obs.projector)
+    correction = project_about(fine.transformation @ poses.invert(initial), center, obs.projector) @ initial if start is not None else (
+        project_about(fine.transformation, center, obs.projector)
+    )
     reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
 
     return PairOutcome(
         pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
     )
+
+
+def _fine_from(source: PairInputs, target: PairInputs, initial: np.ndarray, config: IcpConfig) -> tuple[np.ndarray, FineResult]:
+    """The overlap's centre and the fine stage's result, started at ``initial``."""
+    center = overlap_center(source.levels[0], target.levels[0], initial, config.fine.max_correspondence[0])
+    return center, refine(source.levels, target.levels, initial, center, config.fine, config.edges)
 
 
 def motion_bound(config: IcpConfig, source_center: np.ndarray, target_center: np.ndarray) -> tuple[float, float]:

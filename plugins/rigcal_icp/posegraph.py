@@ -342,6 +342,7 @@ def solve(
     edges: list[Edge],
     config: GraphConfig,
     prior_scale: dict[str, float] | None = None,
+    start: dict[str, np.ndarray] | None = None,
 ) -> GraphResult:
     """Solve the graph; cameras not connected to ``reference`` stay as they were.
 
@@ -350,7 +351,9 @@ def solve(
     the most inconsistent one is removed and the test repeated, so a bad edge
     is cut out before it is averaged in. Then one robust (IRLS) solve.
     ``prior_scale`` (default 1 for every camera) scales the pitch/roll prior
-    per camera, e.g. 0 for a camera the ground stage could not level.
+    per camera, e.g. 0 for a camera the ground stage could not level. The
+    priors refer to ``initial``; the iterations start from ``start`` (default
+    ``initial``), e.g. the previous round's solution.
     """
     edges = [e if e.anchor is not None else replace(e, anchor=initial[e.target]) for e in edges]
     active = list(range(len(edges)))
@@ -359,7 +362,7 @@ def solve(
     names = list(initial)
     quick = config.model_copy(update={"robust": "none", "max_iterations": 15})
     while config.consistency_test and len(active) > 1:
-        base = _solve(initial, reference, [edges[k] for k in active], quick, prior_scale)
+        base = _solve(initial, reference, [edges[k] for k in active], quick, prior_scale, start)
         worst, worst_score = None, 1.0
         for k in active:
             others = [edges[m] for m in active if m != k]
@@ -375,7 +378,7 @@ def solve(
             break
         active.remove(worst)
         rejected.append(worst)
-    result = _solve(initial, reference, [edges[k] for k in active], config, prior_scale)
+    result = _solve(initial, reference, [edges[k] for k in active], config, prior_scale, start)
     weights = [0.0] * len(edges)
     chis = [float("nan")] * len(edges)
     for k, w, c in zip(active, result.edge_weights, result.edge_chi2):

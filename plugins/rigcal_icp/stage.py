@@ -52,21 +52,21 @@ class IcpStage:
         pairs, skipped = overlap_pairs({n: b.raw.points for n, b in bands.items()}, config.overlap)
         self._warn_isolated(ctx, report, pairs, list(bands))
 
-        outcomes: list[PairOutcome] = []
-        for k, pair in enumerate(pairs, 1):
-            ctx.progress(f"icp: pair {k}/{len(pairs)}: {pair.source} ↔ {pair.target}")
-            outcome = register_pair(inputs[pair.source], inputs[pair.target], pair, config)
-            if not outcome.accepted:
-                ctx.warn(STAGE, f"edge {pair.source} ↔ {pair.target} rejected: {outcome.reason}", pair.source, pair.target)
-            outcomes.append(outcome)
-
-        ctx.progress("icp: pose graph")
-        accepted = [o for o in outcomes if o.accepted]
         rig = ctx.rig
-        edges = [o.edge(rig.world_from_camera[o.pair.source], rig.world_from_camera[o.pair.target]) for o in accepted]
+        ground = dict(rig.world_from_camera)
         prior = {n: 0.0 if any(f in ctx.flags.get(n, []) for f in GROUND_FAILURE_FLAGS) else 1.0 for n in rig.names}
-        result = posegraph.solve(dict(rig.world_from_camera), rig.reference, edges, config.graph, prior_scale=prior)
+        solved, outcomes = ground, []
+        for round_ in range(1, config.rounds + 1):
+            outcomes = self._register(ctx, inputs, pairs, config, ground, solved, outcomes)
+            ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
+            accepted = [o for o in outcomes if o.accepted]
+            edges = [o.edge(ground[o.pair.source], ground[o.pair.target]) for o in accepted]
+            result = posegraph.solve(ground, rig.reference, edges, config.graph, prior_scale=prior, start=solved)
+            solved = result.poses
 
+        for o in outcomes:
+            if not o.accepted:
+                ctx.warn(STAGE, f"edge {o.pair.source} ↔ {o.pair.target} rejected: {o.reason}", o.pair.source, o.pair.target)
         for k in result.rejected:
             o = accepted[k]
             ctx.warn(
@@ -87,6 +87,7 @@ class IcpStage:
             + [f"{accepted[k].pair.source}-{accepted[k].pair.target}" for k in result.rejected],
             "pairs_skipped_no_overlap": len(skipped),
             "method": config.fine.method,
+            "rounds": config.rounds,
             "graph_iterations": result.iterations,
             "graph_converged": result.converged,
             "pair_seconds": round(sum(o.seconds for o in outcomes), 3),
@@ -95,6 +96,26 @@ class IcpStage:
         return report
 
     # --- pipeline steps -----------------------------------------------------------------
+
+    @staticmethod
+    def _register(ctx: StageContext, inputs, pairs: list[Pair], config: IcpConfig, ground, solved, previous: list[PairOutcome]) -> list[PairOutcome]:
+        """Register every pair; after the first round, from the correction the last pose graph implies.
+
+        The bands stay where the ground stage put the cameras; a pair's start
+        is the motion of its source band relative to its target band that
+        the last solution makes. A pair neither of whose cameras moved keeps
+        its previous outcome.
+        """
+        outcomes = []
+        for k, pair in enumerate(pairs, 1):
+            s, t = pair.source, pair.target
+            if previous and np.array_equal(solved[s], ground[s]) and np.array_equal(solved[t], ground[t]):
+                outcomes.append(previous[k - 1])
+                continue
+            ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
+            start = ground[t] @ poses.invert(solved[t]) @ solved[s] @ poses.invert(ground[s]) if previous else None
+            outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=start))
+        return outcomes
 
     @staticmethod
     def _points(ctx: StageContext, config: IcpConfig) -> dict[str, CameraPoints]:
