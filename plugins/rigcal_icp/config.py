@@ -226,6 +226,7 @@ class IcpConfig(_Strict):
         2,
         ge=1,
         le=5,
-        description="registration rounds: each after the first registers every pair again, fine stage only, starting from "
-        "the previous round's pose-graph solution (a pair corrected by several degrees is measured again where it ends up)",
+        description="registration rounds: each after the first builds the bands again where the previous round's pose graph "
+        "put the cameras and registers every pair once more, fine stage only (a pair corrected by several degrees is "
+        "measured again where it ends up)",
     )

@@ -32,7 +32,7 @@ class PairInputs:
 
     band: CameraBand
     levels: list[Level]
-    coarse: CoarseInputs
+    coarse: CoarseInputs | None  # None: no coarse stage (a later round)
 
 
 @dataclass

@@ -55,14 +55,22 @@ class IcpStage:
         rig = ctx.rig
         ground = dict(rig.world_from_camera)
         prior = {n: 0.0 if any(f in ctx.flags.get(n, []) for f in GROUND_FAILURE_FLAGS) else 1.0 for n in rig.names}
-        solved, outcomes = ground, []
+        # Round 1 registers the bands where the ground stage put the cameras; each later round builds
+        # them again where the last pose graph put them and registers every pair once more, fine stage
+        # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
+        solved, outcomes, unmoved = ground, [], set()
         for round_ in range(1, config.rounds + 1):
-            outcomes = self._register(ctx, inputs, pairs, config, ground, solved, outcomes)
+            if round_ > 1:
+                ctx.progress(f"icp: near-floor bands where round {round_ - 1} put the cameras")
+                inputs = {n: self._inputs(b, config, coarse=False) for n, b in self._bands(ctx, config, None, solved).items()}
+            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved)
+            measured_at = solved
             ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
             accepted = [o for o in outcomes if o.accepted]
-            edges = [o.edge(ground[o.pair.source], ground[o.pair.target]) for o in accepted]
-            result = posegraph.solve(ground, rig.reference, edges, config.graph, prior_scale=prior, start=solved)
+            edges = [o.edge(measured_at[o.pair.source], measured_at[o.pair.target]) for o in accepted]
+            result = posegraph.solve(ground, rig.reference, edges, config.graph, prior_scale=prior, start=measured_at)
             solved = result.poses
+            unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
 
         for o in outcomes:
             if not o.accepted:
@@ -98,23 +106,21 @@ class IcpStage:
     # --- pipeline steps -----------------------------------------------------------------
 
     @staticmethod
-    def _register(ctx: StageContext, inputs, pairs: list[Pair], config: IcpConfig, ground, solved, previous: list[PairOutcome]) -> list[PairOutcome]:
-        """Register every pair; after the first round, from the correction the last pose graph implies.
+    def _register(
+        ctx: StageContext, inputs: dict[str, PairInputs], pairs: list[Pair], config: IcpConfig, previous: list[PairOutcome], unmoved: set[str]
+    ) -> list[PairOutcome]:
+        """Register every pair: the first time coarse to fine, later from where the bands are, fine only.
 
-        The bands stay where the ground stage put the cameras; a pair's start
-        is the motion of its source band relative to its target band that
-        the last solution makes. A pair neither of whose cameras moved keeps
-        its previous outcome.
+        A pair neither of whose cameras moved since ``previous`` keeps its outcome.
         """
         outcomes = []
         for k, pair in enumerate(pairs, 1):
             s, t = pair.source, pair.target
-            if previous and np.array_equal(solved[s], ground[s]) and np.array_equal(solved[t], ground[t]):
+            if previous and s in unmoved and t in unmoved:
                 outcomes.append(previous[k - 1])
                 continue
             ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
-            start = ground[t] @ poses.invert(solved[t]) @ solved[s] @ poses.invert(ground[s]) if previous else None
-            outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=start))
+            outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=np.eye(4) if previous else None))
         return outcomes
 
     @staticmethod
@@ -130,14 +136,19 @@ class IcpStage:
                 out[name] = unproject(ctx.rig.sensors[name], ctx.observations[name], unproject_config)
         return out
 
-    def _bands(self, ctx: StageContext, config: IcpConfig, report: StageReport) -> dict[str, CameraBand]:
+    def _bands(
+        self, ctx: StageContext, config: IcpConfig, report: StageReport | None, at: dict[str, np.ndarray] | None = None
+    ) -> dict[str, CameraBand]:
+        """Every camera's band at the poses ``at`` (default: the rig's); with a report, judged and recorded."""
         voxels = [f * config.band.voxel_size for f in config.fine.levels]
         bands: dict[str, CameraBand] = {}
         for name, cam in self._points(ctx, config).items():
             sensor = ctx.rig.sensors[name]
-            band = camera_band(
-                name, cam, sensor.intrinsics, ctx.rig.world_from_camera[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M
-            )
+            world_from_camera = (at or ctx.rig.world_from_camera)[name]
+            band = camera_band(name, cam, sensor.intrinsics, world_from_camera, voxels, config.band, sensor.baseline_m or ZED_BASELINE_M)
+            if report is None:  # a later round: the cameras were judged on the first one
+                bands[name] = band
+                continue
             finest = band.levels[-1]
             report.cameras[name] = {
                 "band_points": int(len(band.raw.points)),
@@ -156,6 +167,8 @@ class IcpStage:
                 report.cameras[name]["status"] = "no_band"
                 continue
             bands[name] = band
+        if report is None:
+            return bands
         missing = [n for n in ctx.rig.names if n not in report.cameras]
         for name in missing:
             ctx.warn(STAGE, f"camera '{name}' has no depth; it was left as it was", name)
@@ -163,8 +176,8 @@ class IcpStage:
         return bands
 
     @staticmethod
-    def _inputs(band: CameraBand, config: IcpConfig) -> PairInputs:
-        return PairInputs(band, [Level(c) for c in band.levels], coarse_inputs(band.raw.points, band.center, config.coarse))
+    def _inputs(band: CameraBand, config: IcpConfig, coarse: bool = True) -> PairInputs:
+        return PairInputs(band, [Level(c) for c in band.levels], coarse_inputs(band.raw.points, band.center, config.coarse) if coarse else None)
 
     @staticmethod
     def _warn_isolated(ctx: StageContext, report: StageReport, pairs: list[Pair], names: list[str]) -> None:
