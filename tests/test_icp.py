@@ -176,6 +176,21 @@ def test_graph_unobserved_offset_does_not_leak_when_the_pair_turns_together():
     assert np.linalg.norm(left - (left @ unseen) * unseen) < 1e-5  # ... nor into any seen direction
 
 
+def test_surprise_measures_a_move_against_the_previous_uncertainty():
+    from rigcal_icp.posegraph import GraphResult, surprise
+
+    pose = poses.make_pose(poses.so3_exp([0.0, 0.3, 0.0]), [1.0, 2.0, 3.0])
+    std = np.array([np.radians(0.1)] * 3 + [0.01] * 3)
+    previous = GraphResult({"c": pose}, {"c": np.diag(std**2)}, [], [], ["c"], [], 1, True)
+
+    def moved(sigmas_x: float) -> float:
+        return surprise(previous, {"c": poses.make_pose(pose[:3, :3], pose[:3, 3] + [sigmas_x * 0.01, 0.0, 0.0])})["c"]
+
+    assert moved(0.0) == 0.0 and moved(3.0) < 1.0 < moved(5.0)  # 99.9 % of χ²(6) is 22.5 = 4.7²
+    turned = poses.make_pose(poses.so3_exp([0.0, np.radians(0.5), 0.0]) @ pose[:3, :3], pose[:3, 3])
+    assert surprise(previous, {"c": turned})["c"] > 1.0  # 5σ about y
+
+
 # --- Hessian and degeneracy ---------------------------------------------------------
 
 
@@ -431,6 +446,17 @@ def test_isolated_camera_is_warned_and_left_alone():
 def _worst_of(ctx, scene, exclude):
     errors = evaluate.camera_errors(ctx.rig, scene.truth)
     return max(e.rotation_deg for n, e in errors.items() if n != exclude)
+
+
+def test_stage_is_deterministic(noise_free_small):
+    """The same input gives the same poses to the last bit (no multi-threaded reductions in the registration)."""
+    _, levelled = noise_free_small
+    runs = []
+    for _ in range(2):
+        ctx = levelled()
+        IcpStage().run(ctx, IcpConfig())
+        runs.append(ctx.rig.world_from_camera)
+    assert all(np.array_equal(runs[0][n], runs[1][n]) for n in runs[0])
 
 
 def test_stage_without_the_ground_cache_unprojects_itself(noise_free_small):

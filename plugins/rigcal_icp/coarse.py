@@ -97,8 +97,10 @@ def coarse_align(
         min_motion_th=config.min_motion_m,
         max_range=max_range,
     )
+    # One thread: a parallel reduction sums in a different order on every run, and the same input must give
+    # the same calibration to the last bit.
     registration = Registration(
-        max_num_iterations=config.max_iterations, convergence_criterion=config.convergence, max_num_threads=0
+        max_num_iterations=config.max_iterations, convergence_criterion=config.convergence, max_num_threads=1
     )
     thresholds: list[float] = []
     n_source = 0

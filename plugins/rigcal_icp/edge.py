@@ -113,12 +113,21 @@ def overlap_center(source: Level, target: Level, transform: np.ndarray, reach: f
     return pts[near].mean(axis=0) if near.any() else pts.mean(axis=0)
 
 
-def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: IcpConfig, start: np.ndarray | None = None) -> PairOutcome:
+def register_pair(
+    source: PairInputs,
+    target: PairInputs,
+    pair: Pair,
+    config: IcpConfig,
+    start: np.ndarray | None = None,
+    applied: np.ndarray | None = None,
+) -> PairOutcome:
     """Align ``source`` onto ``target`` and judge the result.
 
-    With ``start`` (a correction the pose graph already found, e.g. in a
-    second round) the coarse stage is skipped and the fine stage starts
-    there; what the pair cannot see is then kept as ``start`` has it.
+    With ``start`` (a correction the pose graph already found) the coarse
+    stage is skipped and the fine stage starts there; what the pair cannot
+    see is then kept as ``start`` has it. ``applied`` is the correction
+    earlier rounds already made to the pair (source band relative to the
+    target's, in the bands' frame): the pair is judged on the whole of it.
     """
     started = time.perf_counter()
     max_rot, max_disp = motion_bound(config, source.band.center, target.band.center)
@@ -151,7 +160,11 @@ def register_pair(source: PairInputs, target: PairInputs, pair: Pair, config: Ic
     correction = project_about(fine.transformation @ poses.invert(initial), center, obs.projector) @ initial if start is not None else (
         project_about(fine.transformation, center, obs.projector)
     )
-    reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
+    if applied is None:
+        reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
+    else:
+        first_center = poses.transform_points(poses.invert(applied), source.band.center[None])[0]
+        reason = judge(fine, obs, correction @ applied, first_center, target.band.center, config)
 
     return PairOutcome(
         pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started

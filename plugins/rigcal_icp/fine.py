@@ -295,7 +295,7 @@ def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, conf
         init_T_target_source=transform,
         registration_type="GICP",
         max_correspondence_distance=gate,
-        num_threads=2,
+        num_threads=1,  # deterministic: see coarse.py
         max_iterations=config.max_iterations,
         rotation_epsilon=np.radians(config.tolerance_deg),
         translation_epsilon=config.tolerance_m,

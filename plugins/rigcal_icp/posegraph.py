@@ -311,6 +311,17 @@ def _solve(
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52, 6: 22.46}
 
 
+def surprise(previous: GraphResult, poses_now: dict[str, np.ndarray]) -> dict[str, float]:
+    """Per camera solved in ``previous``: how far ``poses_now`` moved it, as χ² against ``previous``'s
+    covariance over the 99.9 % quantile (> 1: beyond what ``previous`` left uncertain)."""
+    out = {}
+    for name in previous.solved:
+        before, after = previous.poses[name], poses_now[name]
+        delta = np.r_[poses.so3_log(after[:3, :3] @ before[:3, :3].T), after[:3, 3] - before[:3, 3]]
+        out[name] = float(delta @ np.linalg.solve(previous.covariance[name], delta)) / CHI2_999[6]
+    return out
+
+
 def innovation(edge: Edge, rest: GraphResult) -> float:
     """χ² of an edge against the poses the other edges predict, over its 99.9 % quantile (> 1: inconsistent).
 

@@ -58,17 +58,23 @@ class IcpStage:
         # Round 1 registers the bands where the ground stage put the cameras; each later round builds
         # them again where the last pose graph put them and registers every pair once more, fine stage
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
-        solved, outcomes, unmoved = ground, [], set()
+        solved, outcomes, unmoved, last = ground, [], set(), None
         for round_ in range(1, config.rounds + 1):
             if round_ > 1:
                 ctx.progress(f"icp: near-floor bands where round {round_ - 1} put the cameras")
                 inputs = {n: self._inputs(b, config, coarse=False) for n, b in self._bands(ctx, config, None, solved).items()}
-            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved)
+            applied = [solved[p.source] @ poses.invert(ground[p.source]) @ ground[p.target] @ poses.invert(solved[p.target]) for p in pairs]
+            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, applied)
             measured_at = solved
             ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
             accepted = [o for o in outcomes if o.accepted]
             edges = [o.edge(measured_at[o.pair.source], measured_at[o.pair.target]) for o in accepted]
             result = posegraph.solve(ground, rig.reference, edges, config.graph, prior_scale=prior, start=measured_at)
+            if last is not None and self._unsettled(ctx, last[0], result, round_):
+                result, outcomes, accepted = last
+                break
+            last = (result, outcomes, accepted)
+            rounds_used = round_
             solved = result.poses
             unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
 
@@ -95,7 +101,7 @@ class IcpStage:
             + [f"{accepted[k].pair.source}-{accepted[k].pair.target}" for k in result.rejected],
             "pairs_skipped_no_overlap": len(skipped),
             "method": config.fine.method,
-            "rounds": config.rounds,
+            "rounds": rounds_used,
             "graph_iterations": result.iterations,
             "graph_converged": result.converged,
             "pair_seconds": round(sum(o.seconds for o in outcomes), 3),
@@ -106,12 +112,39 @@ class IcpStage:
     # --- pipeline steps -----------------------------------------------------------------
 
     @staticmethod
+    def _unsettled(ctx: StageContext, previous: posegraph.GraphResult, result: posegraph.GraphResult, round_: int) -> bool:
+        """Did round ``round_`` move a camera beyond what the round before left uncertain? Then it is not
+        a refinement of that round but a different answer (pairs with no stable minimum), and the round
+        before is kept, with a warning."""
+        ratio = posegraph.surprise(previous, result.poses)
+        worst = max(ratio, key=ratio.get, default=None)
+        if worst is None or ratio[worst] <= 1.0:
+            return False
+        delta = result.poses[worst] @ poses.invert(previous.poses[worst])
+        ctx.warn(
+            STAGE,
+            f"round {round_} moved camera '{worst}' by {poses.rotation_angle_deg(delta[:3, :3]):.2f}° / "
+            f"{1000 * np.linalg.norm(result.poses[worst][:3, 3] - previous.poses[worst][:3, 3]):.0f} mm, far beyond what "
+            f"round {round_ - 1} left uncertain ({ratio[worst]:.1f}× its 99.9 % bound); round {round_ - 1}'s solution was kept",
+            worst,
+        )
+        return True
+
+    @staticmethod
     def _register(
-        ctx: StageContext, inputs: dict[str, PairInputs], pairs: list[Pair], config: IcpConfig, previous: list[PairOutcome], unmoved: set[str]
+        ctx: StageContext,
+        inputs: dict[str, PairInputs],
+        pairs: list[Pair],
+        config: IcpConfig,
+        previous: list[PairOutcome],
+        unmoved: set[str],
+        applied: list[np.ndarray],
     ) -> list[PairOutcome]:
         """Register every pair: the first time coarse to fine, later from where the bands are, fine only.
 
-        A pair neither of whose cameras moved since ``previous`` keeps its outcome.
+        A pair neither of whose cameras moved since ``previous`` keeps its
+        outcome; a later round judges a pair's plausibility on the whole
+        correction since the ground stage (``applied`` plus its own).
         """
         outcomes = []
         for k, pair in enumerate(pairs, 1):
@@ -120,7 +153,10 @@ class IcpStage:
                 outcomes.append(previous[k - 1])
                 continue
             ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
-            outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=np.eye(4) if previous else None))
+            if previous:
+                outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=np.eye(4), applied=applied[k - 1]))
+            else:
+                outcomes.append(register_pair(inputs[s], inputs[t], pair, config))
         return outcomes
 
     @staticmethod
