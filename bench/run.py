@@ -4,7 +4,9 @@
 
 Every measured run is a whole process (``rigcal refine`` on the command line,
 or ``bench/recipe_cli.py``), timed from start to exit with its peak resident
-memory. Errors are against the scene's truth (synthetic) or the data set's
+memory; each also reports its own compute time (``timing.compute_s`` in the
+calibration it writes: reading the input to the result, without interpreter
+start, imports or writing outputs). Errors are against the scene's truth (synthetic) or the data set's
 own poses (real frames). Writes docs/BENCHMARKS.md and bench/out/results.json.
 """
 
@@ -106,6 +108,11 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
     }
 
 
+def compute_seconds(calibration: Path) -> float | None:
+    """The run's own compute time (``timing.compute_s`` of the calibration it wrote), if it recorded one."""
+    return json.loads(calibration.read_text()).get("timing", {}).get("compute_s")
+
+
 def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]:
     workdir.mkdir(parents=True, exist_ok=True)
     if case.real:
@@ -128,7 +135,9 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
     if run["returncode"] != 0:
         case.results["rigcal"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
         return
-    case.results["rigcal"] = {**errors_of(workdir / "rigcal" / "calibration.json", files["truth"], files["depth"]), "wall_s": run["wall_s"], "peak_mb": run["peak_mb"]}
+    calibration = workdir / "rigcal" / "calibration.json"
+    case.results["rigcal"] = {**errors_of(calibration, files["truth"], files["depth"]), "wall_s": run["wall_s"],
+                              "compute_s": compute_seconds(calibration), "peak_mb": run["peak_mb"]}
     if case.from_truth:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
@@ -143,7 +152,8 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         out = workdir / "recipe.json"
         run = measured([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)])
         if run["returncode"] == 0:
-            case.results["recipe"] = {**errors_of(out, files["truth"], files["depth"]), "wall_s": run["wall_s"], "peak_mb": run["peak_mb"]}
+            case.results["recipe"] = {**errors_of(out, files["truth"], files["depth"]), "wall_s": run["wall_s"],
+                                      "compute_s": compute_seconds(out), "peak_mb": run["peak_mb"]}
         else:
             case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
 
@@ -167,6 +177,12 @@ def machine() -> str:
 
 def _f(value, digits=3):
     return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _ratio(recipe: dict, rigcal: dict, key: str) -> str:
+    """How many times longer the recipe took than rigcal by ``key`` (``wall_s`` or ``compute_s``)."""
+    a, b = recipe.get(key), rigcal.get(key)
+    return "–" if a is None or not b else f"{a / b:.1f}×"
 
 
 def accuracy_svg(cases: list[Case], width: int = 760) -> str:
@@ -222,8 +238,12 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "",
         f"**Machine:** {machine()}.",
         "",
-        "Every time is the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
-        "recipe script), imports and file reading included; memory is that process's peak resident set.",
+        "Every *time* is the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
+        "recipe script), interpreter start, imports, file reading and writing the outputs included; memory is that",
+        "process's peak resident set. *Compute* is each program's own timer from reading the input to the result",
+        "(`timing.compute_s` in the calibration it writes): reading, the ground stage and the registration with its",
+        "pose graph, without interpreter start, imports or writing. *Speed ratio* is recipe ÷ rigcal of the whole",
+        "process, *speed ratio (compute)* of the compute times.",
         "Errors are the worst camera: rotation and translation relative to the reference camera, gravity (tilt of the",
         "camera's up vector) and height against the truth. *From truth* is rigcal started at the true poses (the floor",
         "of what the data allows); the *Open3D recipe* is the multiway-registration tutorial applied to the same",
@@ -239,28 +259,29 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "",
         "![worst translation error per case, rigcal and the Open3D recipe](bench_accuracy.svg)",
         "",
-        "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | error ratio (trans) | speed ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | compute (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | recipe compute (s) | error ratio (trans) | speed ratio | speed ratio (compute) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in cases:
         if c.group != "accuracy":
             continue
         r, t, o = c.results.get("rigcal", {}), c.results.get("from_truth"), c.results.get("recipe")
         if "failed" in r:
-            lines.append(f"| {c.name} | failed: {' '.join(r['failed'])} |" + " |" * 11)
+            lines.append(f"| {c.name} | failed: {' '.join(r['failed'])} |" + " |" * 13)  # 15 columns
             continue
         truth_cell = f"{_f(t['rotation_deg'])} / {_f(t['translation_mm'], 1)}" if t else "–"
         if o and "failed" not in o:
             recipe_cell = f"{_f(o['rotation_deg'])} / {_f(o['translation_mm'], 1)}"
             ratio = f"{o['translation_mm'] / max(r['translation_mm'], 1e-3):.0f}×"
-            speed = f"{o['wall_s'] / r['wall_s']:.1f}×"
-            recipe_time = _f(o["wall_s"], 1)
+            speed, speed_compute = _ratio(o, r, "wall_s"), _ratio(o, r, "compute_s")
+            recipe_time, recipe_compute = _f(o["wall_s"], 1), _f(o.get("compute_s"), 2)
         else:
             recipe_cell = "failed" if o else "–"
-            ratio = speed = recipe_time = "–"
+            ratio = speed = speed_compute = recipe_time = recipe_compute = "–"
         lines.append(
             f"| {c.name} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} | {_f(r['gravity_deg'])} | {_f(r['height_mm'], 1)} | "
-            f"{_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {recipe_cell} | {recipe_time} | {ratio} | {speed} |"
+            f"{_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {recipe_cell} | "
+            f"{recipe_time} | {recipe_compute} | {ratio} | {speed} | {speed_compute} |"
         )
     real = [c for c in cases if c.real and "truth_floor_tilt_deg" in c.results]
     if real:
@@ -270,14 +291,14 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         lines += [f"- {c.name}: {c.results['truth_floor_tilt_deg']:.2f}°" for c in real]
         lines += ["", "A calibration that levels every camera on its floor therefore differs from those poses by up to that",
                   "much in relative rotation, whichever is right; errors against them are capped from below by it."]
-    lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|"]
+    lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | compute (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|---|"]
     for c in cases:
         if c.group == "scaling":
             r = c.results.get("rigcal", {})
             if "failed" in r:
-                lines.append(f"| {c.name} | failed | | | |")
+                lines.append(f"| {c.name} | failed | | | | |")
             else:
-                lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
+                lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
     lines += render_validation(validation or [])
     return "\n".join(lines) + "\n"
 
@@ -294,6 +315,7 @@ def main() -> int:
         saved = json.loads(args.from_results.read_text())
         cases = [Case(c["name"], group=c["group"], real=c["name"].removeprefix("real: ") if c["name"].startswith("real: ") else None,
                       results={k: v for k, v in c.items() if k not in ("name", "group")}) for c in saved["cases"]]
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(render(cases, False, saved["validation"]))
         (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
         print(f"wrote {args.out}")

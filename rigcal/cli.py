@@ -156,7 +156,7 @@ def refine(
 
 def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) -> dict:
     """Reader options for MCAP input (the HDF5 reader takes none of them)."""
-    from .io.mcap import is_mcap
+    from .io.signature import is_mcap
 
     if not is_mcap(input):
         if start is not None or end is not None:
@@ -201,7 +201,7 @@ def validate(
     """
     from .io import read_dataset
     from .io.calibration import read_calibration
-    from .io.mcap import is_mcap
+    from .io.signature import is_mcap
     from .validate import validate as run_validate, write_validation
 
     cal = read_calibration(calibration)
@@ -266,7 +266,7 @@ def inspect(
     import numpy as np
 
     from .io import read_dataset
-    from .io.mcap import is_mcap
+    from .io.signature import is_mcap
 
     read_options = {}
     if is_mcap(input):

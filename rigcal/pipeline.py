@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from . import __version__, poses
 from .errors import InputError
-from .io import read_dataset
+from .io import reader_for
 from .io.calibration import Calibration, read_calibration, write_calibration
 from .io.colmap import update_colmap_model, write_rig_config
 from .rig import Dataset, Rig
@@ -45,10 +45,16 @@ class RefineResult:
     dataset: Dataset
     cache: dict[str, Any] = field(default_factory=dict, repr=False)
     version: str = __version__
+    read_seconds: float = 0.0  # reading the input (0 when refine() was given a Dataset)
 
     @property
     def stages(self) -> list[str]:
         return [r.name for r in self.reports]
+
+    @property
+    def compute_seconds(self) -> float:
+        """Input read to refined rig: reading plus the stages, without imports, plugin loading or writing."""
+        return self.read_seconds + sum(r.seconds for r in self.reports)
 
     def correction(self, name: str) -> tuple[float, float]:
         """How far a camera moved from its initial pose: rotation (degrees), camera centre (millimetres)."""
@@ -146,9 +152,9 @@ def refine(
     """Run every stage up to and including ``stage`` and return the refined rig.
 
     ``read_options`` go to the reader (for MCAP: ``world_frame``, ``start``,
-    ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.read_dataset`).
+    ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.reader_for`).
     """
-    dataset = data if isinstance(data, Dataset) else read_dataset(data, **(read_options or {}))
+    dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     start = initial_rig(dataset, init, reference)
@@ -180,7 +186,18 @@ def refine(
         flags=ctx.flags,
         dataset=dataset,
         cache=ctx.cache,
+        read_seconds=read_seconds,
     )
+
+
+def _read(data: Dataset | str | Path, options: dict[str, Any]) -> tuple[Dataset, float]:
+    """The dataset, and the seconds it took to read (the reader's import is not counted)."""
+    if isinstance(data, Dataset):
+        return data, 0.0
+    read = reader_for(data)
+    began = time.perf_counter()
+    dataset = read(Path(data), **options)
+    return dataset, time.perf_counter() - began
 
 
 def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | Path | None = None) -> dict[str, Path]:

@@ -84,20 +84,22 @@ def topdown_svg(result, rig, title: str, size: int = 480) -> str:
     return f"<figure>{''.join(parts)}<figcaption>{_e(title)}</figcaption></figure>"
 
 
-def _band_cloud(result, rig, name: str, voxel: float = 0.04):
-    import open3d as o3d
+def _band_cloud(result, rig, name: str, voxel: float = 0.04, normals: bool = True):
+    """A camera's near-floor band, voxel-downsampled; with normals only if it is a target (they are costly)."""
+    import open3d as o3d  # only for the residual figures: rigcal's core does not need it otherwise
 
     if "camera_points" not in result.cache:
         return None
     pts = result.band_points(name, rig, max_points=3000)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
+    if normals:
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
     return pcd
 
 
 def pair_distances(bands: dict, source: str, target: str, gate: float = 0.10) -> np.ndarray:
-    """Point-to-plane distances (mm) of ``source``'s near-floor points to ``target``'s surfaces."""
-    import open3d as o3d
+    """Point-to-plane distances (mm) of ``source``'s near-floor points to ``target``'s surfaces (its normals)."""
+    import open3d as o3d  # as in _band_cloud
 
     s, t = bands.get(source), bands.get(target)
     if s is None or t is None or not len(s.points) or not len(t.points):
@@ -139,8 +141,9 @@ def residual_histograms(result, max_pairs: int = 12) -> str:
     """Per registered pair, the point-to-plane residuals at the initial and the refined poses."""
     edges = [e for e in result.reports[-1].edges if "source" in e and "target" in e][:max_pairs]
     names = {n for e in edges for n in (e["source"], e["target"])}
-    initial = {n: _band_cloud(result, result.initial_rig, n) for n in names}
-    refined = {n: _band_cloud(result, result.rig, n) for n in names}
+    targets = {e["target"] for e in edges}  # pair_distances reads the normals of the target only
+    initial = {n: _band_cloud(result, result.initial_rig, n, normals=n in targets) for n in names}
+    refined = {n: _band_cloud(result, result.rig, n, normals=n in targets) for n in names}
     figs = []
     for e in edges:
         before = pair_distances(initial, e["source"], e["target"])

@@ -106,3 +106,15 @@ def test_stage_flags_reach_the_stage_config(monkeypatch, rig_files, tmp_path, ca
     assert code == 2
     config = IcpStage.Config(**seen["icp"])
     assert config.fine.method == "gicp" and config.band.voxel_size == 0.05 and config.band.band_height == 0.25
+
+
+def test_reading_an_hdf5_file_loads_no_mcap_code(rig_files):
+    """Telling the input kind apart must not import the MCAP reader (mcap, protobuf, zstd: start-up time)."""
+    path = rig_files[0]
+    code = (
+        "import sys; from rigcal.io import read_dataset; from rigcal.io.signature import is_mcap; "
+        f"read_dataset({str(path)!r}); assert not is_mcap({str(path)!r}); "
+        "loaded = sorted(m for m in sys.modules if m.startswith(('mcap', 'rigcal.io.mcap'))); assert not loaded, loaded"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr

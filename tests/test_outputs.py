@@ -46,6 +46,14 @@ def test_calibration_json_round_trip(tmp_path, make_rig):
         np.testing.assert_allclose(back.world_from_sensor[name], result.rig.world_from_camera[name], atol=1e-11)
 
 
+def test_calibration_json_records_the_compute_time(tmp_path, make_rig):
+    rig, observations, _ = make_rig()
+    result = _result(rig, observations)
+    result.read_seconds, result.reports[0].seconds = 0.25, 1.5
+    timing = json.loads(write_calibration(tmp_path / "c.json", result).read_text())["timing"]
+    assert timing == {"read_s": 0.25, "stages_s": 1.5, "compute_s": 1.75}
+
+
 def test_calibration_json_matches_its_schema(tmp_path, make_rig):
     jsonschema = pytest.importorskip("jsonschema")
     schema = json.loads((Path(__file__).parents[1] / "data_schemas" / "calibration.schema.json").read_text())

@@ -124,6 +124,16 @@ def calibration_document(result) -> dict[str, Any]:
         ],
         "edges": [e for r in result.reports for e in r.edges],
         "warnings": [w.to_json() for w in result.warnings],
+        "timing": _timing(result),
+    }
+
+
+def _timing(result) -> dict[str, float]:
+    """Seconds spent reading the input and in the stages (interpreter start, imports and writing excluded)."""
+    return {
+        "read_s": round(result.read_seconds, 3),
+        "stages_s": round(result.compute_seconds - result.read_seconds, 3),
+        "compute_s": round(result.compute_seconds, 3),
     }
 
 

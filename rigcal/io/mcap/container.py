@@ -21,17 +21,9 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Schema, Statistics
 
 from ...errors import InputError
+from ..signature import is_mcap  # noqa: F401  (re-exported by rigcal.io.mcap)
 from .records import MAGIC, CrcError, Record, scan, unchunk
 from .text import seconds_text
-
-
-def is_mcap(path: str | Path) -> bool:
-    """True if ``path`` is a readable file that starts with the MCAP magic bytes."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(8) == MAGIC
-    except OSError:
-        return False
 
 
 def open_mcap(path: str | Path) -> "Container":

@@ -16,8 +16,7 @@ from pathlib import Path
 from mcap.opcode import Opcode
 
 from ...errors import InputError
-
-MAGIC = b"\x89MCAP0\r\n"
+from ..signature import MCAP_MAGIC as MAGIC
 
 
 @dataclass
