@@ -125,7 +125,10 @@ class FineConfig(_Strict):
         [1.5, 1.0], min_length=1, description="voxel sizes of the levels, as multiples of band.voxel_size, coarse to fine"
     )
     max_correspondence: list[float] = Field(
-        [0.10, 0.06], min_length=1, description="correspondence gate per level, metres (the last value repeats)"
+        [0.10],
+        min_length=1,
+        description="correspondence gate per level, metres (the last value repeats); a finer gate at the finest level helps "
+        "exact depth only: with ZED-like noise 6 cm instead of 10 cm made most scenes worse (furnished 14 -> 17 mm, bare 18 -> 23 mm)",
     )
     max_normal_angle_deg: float = Field(
         30.0, gt=0, le=90, description="a match joins points whose normals differ by less than this angle (degrees)"
@@ -141,7 +144,11 @@ class FineConfig(_Strict):
     )
     prior_translation_m: float = Field(0.05, gt=0, description="same, for the motion of the overlap's centre, metres")
     prior_decay: float = Field(
-        0.1, ge=0, le=1, description="the prior's weight is multiplied by this at each finer level (the finest levels follow the data)"
+        1.0,
+        ge=0,
+        le=1,
+        description="the prior's weight is multiplied by this at each finer level (below 1: the finest levels follow the data "
+        "more; 0.1 made weakly seen directions wander: corridor 3°/10 cm 80 -> 245 mm, 672×376 0.43° -> 1.0°)",
     )
     gicp_backend: Literal["auto", "small_gicp", "open3d"] = Field(
         "auto", description="library running GICP: small_gicp (about 2x faster) when installed, else Open3D"

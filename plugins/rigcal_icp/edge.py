@@ -140,14 +140,18 @@ def register_pair(
     coarse = None
     if config.coarse.enabled and start is None:
         coarse = coarse_align(source.coarse, target.coarse, config.coarse, plausible=plausible)
+    if coarse is not None and not _moves_beyond(source.levels[0], coarse.transformation, config.fine.max_correspondence[0]):
+        initial = coarse.transformation  # both starts lie in the fine stage's basin: one refinement will do
     center, fine = _fine_from(source, target, initial, config)
-    if coarse is not None:
+    if coarse is not None and initial is not coarse.transformation:
         # The coarse result is a hypothesis, not a given: on repetitive real structure (chair and table
-        # legs) it can slide into a wrong basin that matches better than the start did. Refine both and
-        # keep the one whose converged alignment agrees better.
+        # legs) it can slide into a wrong basin that matches better than the start did. As it moved the
+        # band further than the fine stage's gate, refine from both and keep the one whose converged
+        # alignment agrees better, judged within one and a half finest voxels (a wrong basin a few
+        # centimetres off still scores well under the wider matching gate).
         coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
-        gate = config.fine.max_correspondence[-1]
         finest = (source.levels[-1], target.levels[-1])
+        gate = 1.5 * finest[1].cloud.voxel_size
         coarse.used = alignment_score(*finest, coarse_fine.transformation, gate, config) > alignment_score(
             *finest, fine.transformation, gate, config
         )
@@ -169,6 +173,12 @@ def register_pair(
     return PairOutcome(
         pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
     )
+
+
+def _moves_beyond(level: Level, transform: np.ndarray, distance: float) -> bool:
+    """Does ``transform`` move some point of the band by more than ``distance``?"""
+    pts = level.cloud.points
+    return bool(np.max(np.linalg.norm(poses.transform_points(transform, pts) - pts, axis=1), initial=0.0) > distance)
 
 
 def _fine_from(source: PairInputs, target: PairInputs, initial: np.ndarray, config: IcpConfig) -> tuple[np.ndarray, FineResult]:

@@ -207,8 +207,12 @@ def point_to_plane(
     config: FineConfig,
     edges: EdgeConfig,
     prior_start: np.ndarray | None = None,
+    first_level: int = 0,
 ) -> FineResult:
     """Multi-level robust point-to-plane, each step restricted to the observable subspace.
+
+    ``first_level`` is the index of ``source[0]`` among the configured levels
+    (its gate and prior weight), when earlier levels ran another way.
 
     A weak prior holds the pair near where the coarse stage left it
     (``prior_rotation_deg`` / ``prior_translation_m``): thousands of matches
@@ -223,7 +227,7 @@ def point_to_plane(
     )
     iterations: list[int] = []
     converged = False
-    for level, (src, tgt) in enumerate(zip(source, target)):
+    for level, (src, tgt) in enumerate(zip(source, target), start=first_level):
         gate = _gate(config, level)
         converged = False
         it = 0
@@ -242,7 +246,7 @@ def point_to_plane(
                 converged = True
                 break
         iterations.append(it)
-    final = match(source[-1].cloud, target[-1], transform, center, _gate(config, len(source) - 1), config)
+    final = match(source[-1].cloud, target[-1], transform, center, _gate(config, first_level + len(source) - 1), config)
     obs = analyse(final.hessian, final.geometric_hessian, edges)
     return FineResult(transform, final, obs, iterations, converged)
 
@@ -326,7 +330,7 @@ def refine(source: list[Level], target: list[Level], initial: np.ndarray, center
         return gicp(source, target, initial, center, config, edges)
     if config.first_level == "gicp" and len(source) > 1:
         first = gicp(source[:1], target[:1], initial, center, config, edges)
-        result = point_to_plane(source[1:], target[1:], first.transformation, center, config, edges)
+        result = point_to_plane(source[1:], target[1:], first.transformation, center, config, edges, first_level=1)
         result.iterations = first.iterations + result.iterations
         return result
     return point_to_plane(source, target, initial, center, config, edges)
