@@ -340,7 +340,9 @@ def test_coarse_stage_brings_3deg_10cm_into_the_fine_basin(noise_free_small):
     a, b = "cam0", "cam1"
     truth = x[b] @ poses.invert(t[b]) @ t[a] @ poses.invert(x[a])  # world correction that aligns a onto b
     center = inputs[a].levels[-1].cloud.points.mean(axis=0)
-    fine = config.fine
+    # The weak prior that holds barely seen directions where the start put them is let go at the finest
+    # level, so that this compares basins, not the prior's pull towards two different starts.
+    fine = config.fine.model_copy(update={"prior_decay": 0.1})
     reference = point_to_plane(inputs[a].levels, inputs[b].levels, truth, center, fine, config.edges)
     for yaw, shift in ((3.0, (0.10, 0.0)), (-3.0, (-0.07, 0.07))):
         start = exp_about(np.r_[0.0, np.radians(yaw), 0.0, shift[0], 0.0, shift[1]], inputs[a].band.center) @ truth
