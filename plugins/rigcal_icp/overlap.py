@@ -24,15 +24,22 @@ class Pair:
     common_cells: int
 
 
-def occupancy(points: np.ndarray, cell: float, dilate: bool = False) -> set[tuple[int, int]]:
-    """XZ grid cells holding at least one point (optionally grown by one cell)."""
+_SHIFT = 1 << 31  # cell indices within ±2^31 cells
+
+
+def occupancy(points: np.ndarray, cell: float, dilate: bool = False) -> np.ndarray:
+    """Sorted keys of the XZ grid cells holding at least one point (optionally grown by one cell)."""
     if len(points) == 0:
-        return set()
-    cells = np.unique(np.floor(points[:, [0, 2]] / cell).astype(np.int64), axis=0)
+        return np.zeros(0, dtype=np.int64)
+    cells = np.floor(points[:, [0, 2]] / cell).astype(np.int64)
+    keys = np.unique(cells[:, 0] * _SHIFT + cells[:, 1])
     if dilate:
-        grown = [cells + np.array([dx, dz]) for dx in (-1, 0, 1) for dz in (-1, 0, 1)]
-        cells = np.unique(np.concatenate(grown), axis=0)
-    return set(map(tuple, cells.tolist()))
+        keys = np.unique(np.concatenate([keys + dx * _SHIFT + dz for dx in (-1, 0, 1) for dz in (-1, 0, 1)]))
+    return keys
+
+
+def _shared(a: np.ndarray, b: np.ndarray) -> int:
+    return len(np.intersect1d(a, b, assume_unique=True))
 
 
 def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple[list[Pair], list[Pair]]:
@@ -47,9 +54,9 @@ def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple
     candidates: list[Pair] = []
     for a_i, a in enumerate(names):
         for b in names[a_i + 1 :]:
-            if not occ[a] or not occ[b]:
+            if not len(occ[a]) or not len(occ[b]):
                 continue
-            common = min(len(occ[a] & grown[b]), len(occ[b] & grown[a]))
+            common = min(_shared(occ[a], grown[b]), _shared(occ[b], grown[a]))
             overlap = common / min(len(occ[a]), len(occ[b]))
             candidates.append(Pair(a, b, float(overlap), int(common)))
     candidates.sort(key=lambda p: -p.overlap)
