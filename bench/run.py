@@ -290,7 +290,13 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
                   "level; the largest tilt of a camera's floor in the data set's (levelled) world is:", ""]
         lines += [f"- {c.name}: {c.results['truth_floor_tilt_deg']:.2f}°" for c in real]
         lines += ["", "A calibration that levels every camera on its floor therefore differs from those poses by up to that",
-                  "much in relative rotation, whichever is right; errors against them are capped from below by it."]
+                  "much in relative rotation, whichever is right; errors against them are capped from below by it. Three",
+                  "independent measurements side with the depth, not with the poses: full-frame point-to-plane ICP on everything",
+                  "nearer than 4 m (walls, furniture), started at the data sets' poses, turns the cameras by the same tilts as",
+                  "their floors (SUN3D f0→f2 0.68° against 0.59°; NYU f1→f4 about 2.6° against 2.28°), and so do rigcal's band",
+                  "edges; the disagreement grows along each sequence (NYU f1–f2 0.58°, f1–f3 1.84°, f1–f4 2.28°), as drift in the",
+                  "data sets' reconstructions would. The *from truth* column (rigcal started at the data sets' poses) is",
+                  "therefore about the best any calibration that agrees with the depth can show against them."]
     lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | compute (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|---|"]
     for c in cases:
         if c.group == "scaling":
@@ -300,7 +306,78 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
             else:
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
     lines += render_validation(validation or [])
+    lines += render_targets(cases)
     return "\n".join(lines) + "\n"
+
+
+def _find(cases: list[Case], **attrs) -> Case | None:
+    """The accuracy case with these attributes that ran (None if it did not)."""
+    for c in cases:
+        if c.group == "accuracy" and all(getattr(c, k) == v for k, v in attrs.items()) and "translation_mm" in c.results.get("rigcal", {}):
+            return c
+    return None
+
+
+def render_targets(cases: list[Case]) -> list[str]:
+    """Issue #4's targets, each against the rows above that measure it: met or not, with the numbers."""
+    rows: list[tuple[str, str, bool]] = []
+
+    def add(target: str, measured: str, met: bool) -> None:
+        rows.append((target, measured, met))
+
+    def err(c: Case, key: str = "rigcal") -> tuple[float, float]:
+        return c.results[key]["rotation_deg"], c.results[key]["translation_mm"]
+
+    free = [c for c in cases if c.group == "accuracy" and c.noise == "none" and "rigcal" in c.results and "failed" not in c.results["rigcal"]]
+    if free:
+        rot = max(c.results["rigcal"]["rotation_deg"] for c in free)
+        trans = max(c.results["rigcal"]["translation_mm"] for c in free)
+        grav = max(c.results["rigcal"]["gravity_deg"] for c in free)
+        height = max(c.results["rigcal"]["height_mm"] for c in free)
+        add("noise-free: 0.005° / 1 mm relative, 0.005° gravity, 0.5 mm height", f"{rot:.4f}° / {trans:.2f} mm, {grav:.4f}°, {height:.2f} mm",
+            rot <= 0.005 and trans <= 1.0 and grav <= 0.005 and height <= 0.5)
+    for scene in ("furnished", "bare", "corridor"):
+        one = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane")
+        three = _find(cases, scene=scene, noise="realistic", init_rotation=3.0, method="point_to_plane")
+        gicp = _find(cases, scene=scene, noise="realistic", method="gicp")
+        if one:
+            r = one.results["rigcal"]
+            add(f"{scene}, realistic: 0.05° / 6 mm relative, 0.05° gravity, 3 mm height",
+                f"{r['rotation_deg']:.3f}° / {r['translation_mm']:.1f} mm, {r['gravity_deg']:.3f}°, {r['height_mm']:.1f} mm",
+                r["rotation_deg"] <= 0.05 and r["translation_mm"] <= 6 and r["gravity_deg"] <= 0.05 and r["height_mm"] <= 3)
+            truth = one.results.get("from_truth")
+            for label, case in (("1°/2.5 cm", one), ("3°/10 cm", three)):
+                if truth and case:  # same data: the scene's noise does not depend on the initial error
+                    rr, tt = err(case)
+                    ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
+                    add(f"{scene}: from {label} within 1.2× of starting at the truth",
+                        f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
+            recipe = one.results.get("recipe")
+            if recipe and "failed" not in recipe:
+                ratio = recipe["translation_mm"] / max(r["translation_mm"], 1e-3)
+                add(f"{scene}: at least 3× lower error than the Open3D recipe", f"{ratio:.1f}× (translation)", ratio >= 3)
+            if gicp:
+                ratio = max(err(gicp)[0] / r["rotation_deg"], err(gicp)[1] / r["translation_mm"])
+                add(f"{scene}: GICP within 1.5× of point-to-plane", f"{err(gicp)[0]:.3f}° / {err(gicp)[1]:.1f} mm: {ratio:.2f}×", ratio <= 1.5)
+    for c in cases:
+        if c.real and "translation_mm" in c.results.get("rigcal", {}):
+            rr, tt = err(c)
+            add(f"{c.name}: within 1° / 40 mm of the data set's poses", f"{rr:.2f}° / {tt:.1f} mm", rr <= 1.0 and tt <= 40)
+    four = [c for c in cases if c.group == "accuracy" and c.scene != "corridor" and c.real is None and "wall_s" in c.results.get("rigcal", {})]
+    if four:
+        add("4 HD720 cameras: whole process within 5 s", f"{max(c.results['rigcal']['wall_s'] for c in four):.1f} s at most",
+            max(c.results["rigcal"]["wall_s"] for c in four) <= 5.0)
+        add("peak memory under 2 GB", f"{max(c.results['rigcal']['peak_mb'] for c in four):.0f} MB at most", max(c.results["rigcal"]["peak_mb"] for c in four) < 2048)
+    with_recipe = [c for c in four if c.results.get("recipe", {}).get("wall_s")]
+    for key, label in (("wall_s", "whole process"), ("compute_s", "compute")):
+        ratios = [c.results["recipe"][key] / c.results["rigcal"][key] for c in with_recipe if c.results["recipe"].get(key) and c.results["rigcal"].get(key)]
+        if ratios:
+            add(f"at least 8× faster than the Open3D recipe ({label})", f"{min(ratios):.1f}–{max(ratios):.1f}×", min(ratios) >= 8)
+    if not rows:
+        return []
+    lines = ["", "## Issue #4's targets against these measurements", "", "| target | measured | met |", "|---|---|---|"]
+    lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
+    return lines
 
 
 def main() -> int:
@@ -313,8 +390,12 @@ def main() -> int:
     args = ap.parse_args()
     if args.from_results:
         saved = json.loads(args.from_results.read_text())
-        cases = [Case(c["name"], group=c["group"], real=c["name"].removeprefix("real: ") if c["name"].startswith("real: ") else None,
-                      results={k: v for k, v in c.items() if k not in ("name", "group")}) for c in saved["cases"]]
+        known = {c.name: c for c in accuracy_cases(False) + real_cases() + scaling_cases(False)}
+        cases = []
+        for c in saved["cases"]:
+            case = known.get(c["name"]) or Case(c["name"], group=c["group"])
+            case.results = {k: v for k, v in c.items() if k not in ("name", "group")}
+            cases.append(case)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(render(cases, False, saved["validation"]))
         (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))

@@ -146,7 +146,7 @@ def register_pair(
     if coarse is not None and initial is not coarse.transformation:
         # The coarse result is a hypothesis, not a given: on repetitive real structure (chair and table
         # legs) it can slide into a wrong basin that matches better than the start did. As it moved the
-        # band further than the fine stage's gate, refine from both and keep the one whose converged
+        # band further than the fine stage's gate (median point), refine from both and keep the one whose converged
         # alignment agrees better, judged within one and a half finest voxels (a wrong basin a few
         # centimetres off still scores well under the wider matching gate).
         coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
@@ -176,9 +176,9 @@ def register_pair(
 
 
 def _moves_beyond(level: Level, transform: np.ndarray, distance: float) -> bool:
-    """Does ``transform`` move some point of the band by more than ``distance``?"""
+    """Does ``transform`` move the band's points by more than ``distance`` (median)?"""
     pts = level.cloud.points
-    return bool(np.max(np.linalg.norm(poses.transform_points(transform, pts) - pts, axis=1), initial=0.0) > distance)
+    return len(pts) > 0 and bool(np.median(np.linalg.norm(poses.transform_points(transform, pts) - pts, axis=1)) > distance)
 
 
 def _fine_from(source: PairInputs, target: PairInputs, initial: np.ndarray, config: IcpConfig) -> tuple[np.ndarray, FineResult]:

@@ -209,11 +209,15 @@ def _solve(
             out.append(float(np.sqrt(max(r @ e.information @ r, 0.0) / dof)))
         return out
 
-    def system(state: dict[str, np.ndarray], weights: list[float]):
+    def system(state: dict[str, np.ndarray], weights: list[float], linearise: bool = True):
         a = np.zeros((size, size))
         g = np.zeros(size)
         cost = 0.0
         for e, w in zip(used, weights):
+            if not linearise:  # the cost alone (trial steps): no Jacobians
+                r = edge_residual(e, state[e.source], state[e.target])
+                cost += w * float(r @ e.information @ r)
+                continue
             r, ji, jj = edge_jacobians(e, state[e.source], state[e.target])
             info = w * e.information
             cost += float(r @ info @ r)
@@ -254,7 +258,7 @@ def _solve(
         return a, g, cost
 
     def cost_of(state, weights) -> float:
-        return system(state, weights)[2]
+        return system(state, weights, linearise=False)[2]
 
     weights = [1.0] * len(used)
     unit = np.tile([LENGTH_SCALE_M] * 3 + [1.0] * 3, len(free))  # radians → metres at 1 m, for comparing directions

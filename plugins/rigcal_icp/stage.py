@@ -7,7 +7,9 @@ pose graph with the reference fixed and a soft pitch/roll prior.
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import ClassVar
 
 import numpy as np
@@ -25,6 +27,17 @@ from .fine import Level
 from .overlap import Pair, overlap_pairs, partners
 
 STAGE = "icp"
+
+
+def in_parallel(fn, items: list) -> list:
+    """``[fn(x) for x in items]`` on every core, in order. Worth it for the bands (Open3D's covariances and
+    numpy's batched eigen-solves release the GIL: 4 HD720 cameras 0.57 -> 0.3 s); the pairs' Python-level
+    loops are not (measured slower)."""
+    if len(items) < 2:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=min(len(items), os.cpu_count() or 1)) as pool:
+        return list(pool.map(fn, items))
+
 POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
 GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
 
@@ -177,11 +190,16 @@ class IcpStage:
     ) -> dict[str, CameraBand]:
         """Every camera's band at the poses ``at`` (default: the rig's); with a report, judged and recorded."""
         voxels = [f * config.band.voxel_size for f in config.fine.levels]
-        bands: dict[str, CameraBand] = {}
-        for name, cam in self._points(ctx, config).items():
+        where = at or ctx.rig.world_from_camera
+
+        def build(item: tuple[str, CameraPoints]) -> CameraBand:
+            name, cam = item
             sensor = ctx.rig.sensors[name]
-            world_from_camera = (at or ctx.rig.world_from_camera)[name]
-            band = camera_band(name, cam, sensor.intrinsics, world_from_camera, voxels, config.band, sensor.baseline_m or ZED_BASELINE_M)
+            return camera_band(name, cam, sensor.intrinsics, where[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M)
+
+        bands: dict[str, CameraBand] = {}
+        for band in in_parallel(build, list(self._points(ctx, config).items())):
+            name = band.name
             if report is None:  # a later round: the cameras were judged on the first one
                 bands[name] = band
                 continue
