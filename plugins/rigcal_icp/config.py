@@ -150,8 +150,16 @@ class FineConfig(_Strict):
         description="the prior's weight is multiplied by this at each finer level (below 1: the finest levels follow the data "
         "more; 0.1 made weakly seen directions wander: corridor 3°/10 cm 80 -> 245 mm, 672×376 0.43° -> 1.0°)",
     )
+    gicp_covariance: Literal["plane", "neighbours"] = Field(
+        "plane",
+        description="with method gicp, each point's covariance: 'plane' = a thin disc along its band normal (plane-to-plane "
+        "GICP on the planarity-filtered, snapped normals; Open3D), 'neighbours' = estimated from its 20 nearest points "
+        "(furnished room 0.43°/30 mm against 0.15°/14 mm with 'plane')",
+    )
     gicp_backend: Literal["auto", "small_gicp", "open3d"] = Field(
-        "auto", description="library running GICP: small_gicp (about 2x faster) when installed, else Open3D"
+        "auto",
+        description="library running GICP with 'neighbours' covariances (and point-to-plane's GICP first level): small_gicp "
+        "(about 2x faster) when installed, else Open3D",
     )
 
 

@@ -258,14 +258,23 @@ def gicp(
     center: np.ndarray,
     config: FineConfig,
     edges: EdgeConfig,
+    covariance: str | None = None,
 ) -> FineResult:
-    """Multi-level GICP; the observable analysis comes from the point-to-plane residuals."""
+    """Multi-level GICP; the observable analysis comes from the point-to-plane residuals.
+
+    ``covariance`` (default ``config.gicp_covariance``): "plane" gives every
+    point a thin disc along its band normal (planarity-filtered, snapped),
+    "neighbours" lets the library estimate it from the nearest points.
+    """
+    covariance = covariance or config.gicp_covariance
     transform = np.array(initial, dtype=float)
     iterations: list[int] = []
     converged = True
     for level, (src, tgt) in enumerate(zip(source, target)):
         gate = _gate(config, level)
-        if _backend(config) == "small_gicp":
+        if covariance == "plane":  # small_gicp cannot be given covariances
+            transform, its, ok = _open3d_gicp(src, tgt, transform, gate, config, planes=True)
+        elif _backend(config) == "small_gicp":
             transform, its, ok = _small_gicp(src, tgt, transform, gate, config)
         else:
             transform, its, ok = _open3d_gicp(src, tgt, transform, gate, config)
@@ -307,12 +316,22 @@ def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, conf
     return np.array(result.T_target_source), int(result.iterations), bool(result.converged)
 
 
-def _open3d_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig):
+PLANE_THICKNESS = 1e-3  # GICP "plane" covariance: variance along the normal, relative to 1 within the plane
+
+
+def _open3d_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig, planes: bool = False):
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    s = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src.cloud.points))
-    t = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(tgt.cloud.points))
+
+    def cloud(level: Level):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(level.cloud.points))
+        if planes:  # Segal et al.'s plane-to-plane: a thin disc along the band normal
+            n = level.cloud.normals
+            pc.covariances = o3d.utility.Matrix3dVector(np.eye(3)[None] - (1.0 - PLANE_THICKNESS) * n[:, :, None] * n[:, None, :])
+        return pc
+
+    s, t = cloud(src), cloud(tgt)
     result = reg.registration_generalized_icp(
         s,
         t,
@@ -329,7 +348,7 @@ def refine(source: list[Level], target: list[Level], initial: np.ndarray, center
     if config.method == "gicp":
         return gicp(source, target, initial, center, config, edges)
     if config.first_level == "gicp" and len(source) > 1:
-        first = gicp(source[:1], target[:1], initial, center, config, edges)
+        first = gicp(source[:1], target[:1], initial, center, config, edges, covariance="neighbours")
         result = point_to_plane(source[1:], target[1:], first.transformation, center, config, edges, first_level=1)
         result.iterations = first.iterations + result.iterations
         return result

@@ -27,6 +27,8 @@ from .fine import Level
 from .overlap import Pair, overlap_pairs, partners
 
 STAGE = "icp"
+POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
+GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
 
 
 def in_parallel(fn, items: list) -> list:
@@ -37,9 +39,6 @@ def in_parallel(fn, items: list) -> list:
         return [fn(x) for x in items]
     with ThreadPoolExecutor(max_workers=min(len(items), os.cpu_count() or 1)) as pool:
         return list(pool.map(fn, items))
-
-POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
-GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
 
 
 class IcpStage:
