@@ -128,16 +128,35 @@ def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]
     return {"depth": workdir / "scene.h5", "truth": workdir / "truth.json"}
 
 
+REPEATS = 3  # timed runs of each program per case; the median is reported (the results are deterministic)
+
+
+def timed(cmd: list[str], output: Path) -> dict:
+    """``REPEATS`` whole-process runs of ``cmd`` writing ``output``: median wall and compute time, largest peak memory."""
+    runs = []
+    for _ in range(REPEATS):
+        run = measured(cmd)
+        if run["returncode"] != 0:
+            return run
+        runs.append({**run, "compute_s": compute_seconds(output)})
+    return {
+        "returncode": 0,
+        "wall_s": float(np.median([r["wall_s"] for r in runs])),
+        "compute_s": None if None in [r["compute_s"] for r in runs] else float(np.median([r["compute_s"] for r in runs])),
+        "peak_mb": max(r["peak_mb"] for r in runs),
+    }
+
+
 def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
     files = prepare(case, workdir, realdata)
     base = RIGCAL + ["refine", str(files["depth"]), "--icp-method", case.method, "-q"]
-    run = measured(base + ["-o", str(workdir / "rigcal")])
+    calibration = workdir / "rigcal" / "calibration.json"
+    run = timed(base + ["-o", str(workdir / "rigcal")], calibration)
     if run["returncode"] != 0:
         case.results["rigcal"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
         return
-    calibration = workdir / "rigcal" / "calibration.json"
     case.results["rigcal"] = {**errors_of(calibration, files["truth"], files["depth"]), "wall_s": run["wall_s"],
-                              "compute_s": compute_seconds(calibration), "peak_mb": run["peak_mb"]}
+                              "compute_s": run["compute_s"], "peak_mb": run["peak_mb"]}
     if case.from_truth:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
@@ -150,10 +169,10 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
             case.results["truth_floor_tilt_deg"] = max(c["correction"]["tilt_deg"] for c in ground.values() if "correction" in c)
     if case.recipe:
         out = workdir / "recipe.json"
-        run = measured([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)])
+        run = timed([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)], out)
         if run["returncode"] == 0:
             case.results["recipe"] = {**errors_of(out, files["truth"], files["depth"]), "wall_s": run["wall_s"],
-                                      "compute_s": compute_seconds(out), "peak_mb": run["peak_mb"]}
+                                      "compute_s": run["compute_s"], "peak_mb": run["peak_mb"]}
         else:
             case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
 
@@ -238,7 +257,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "",
         f"**Machine:** {machine()}.",
         "",
-        "Every *time* is the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
+        f"Every *time* is the median of {REPEATS} runs of the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
         "recipe script), interpreter start, imports, file reading and writing the outputs included; memory is that",
         "process's peak resident set. *Compute* is each program's own timer from reading the input to the result",
         "(`timing.compute_s` in the calibration it writes): reading, the ground stage and the registration with its",
