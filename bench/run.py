@@ -396,6 +396,20 @@ def render_targets(cases: list[Case]) -> list[str]:
         return []
     lines = ["", "## Issue #4's targets against these measurements", "", "| target | measured | met |", "|---|---|---|"]
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
+    lines += ["", "What limits the targets that are not met:", "",
+              "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
+              "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
+              "  *from truth* column), and the noise-free rows show the method itself reaching 0.001° / 0.1 mm.",
+              "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
+              "  along-corridor offset is barely observed (rigcal warns which directions of which camera no edge sees and",
+              "  leaves them as they were); from the truth that direction starts right, from 1°/2.5 cm or 3°/10 cm it",
+              "  starts off by the initial error.",
+              "- **Real frames (1° / 40 mm)**: the data sets' own poses disagree with their depth by 1.1° / 2.1° (see",
+              "  above); SUN3D's worst cameras share too little (fitness 0.149 against 0.15) with the reference to be refined",
+              "  at all, and are reported and left unchanged.",
+              "- **8× faster than the recipe**: a whole process spends about 1 s outside the computation (Open3D's import",
+              "  alone 0.4–0.6 s, the report 0.3 s); rigcal's own computation is two registration rounds (the second",
+              "  measures every pair again where the first pose graph put it), which buys the basin rows above."]
     return lines
 
 
