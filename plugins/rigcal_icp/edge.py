@@ -146,9 +146,9 @@ def register_pair(
     if coarse is not None and initial is not coarse.transformation:
         # The coarse result is a hypothesis, not a given: on repetitive real structure (chair and table
         # legs) it can slide into a wrong basin that matches better than the start did. As it moved the
-        # band further than the fine stage's gate (median point), refine from both and keep the one whose converged
-        # alignment agrees better, judged within one and a half finest voxels (a wrong basin a few
-        # centimetres off still scores well under the wider matching gate).
+        # band further than the fine stage's gate (median point), refine from both and keep the one
+        # whose converged alignment agrees better, judged within one and a half finest voxels (a wrong
+        # basin a few centimetres off still scores well under the wider matching gate).
         coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
         finest = (source.levels[-1], target.levels[-1])
         gate = 1.5 * finest[1].cloud.voxel_size
@@ -161,9 +161,8 @@ def register_pair(
     m = fine.matches
     shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
     info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
-    correction = project_about(fine.transformation @ poses.invert(initial), center, obs.projector) @ initial if start is not None else (
-        project_about(fine.transformation, center, obs.projector)
-    )
+    kept = np.eye(4) if start is None else start  # what the pair cannot see stays as this has it
+    correction = project_about(fine.transformation @ poses.invert(kept), center, obs.projector) @ kept
     if applied is None:
         reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
     else:
