@@ -58,6 +58,8 @@ STAGE_FLAGS = {
     "icp_method": ("icp", "fine.method"),
     "icp_voxel_size": ("icp", "band.voxel_size"),
     "band_height": ("icp", "band.band_height"),
+    "initial_rotation": ("icp", "coarse.initial_rotation_deg"),
+    "initial_translation": ("icp", "coarse.initial_translation_m"),
 }
 
 
@@ -124,6 +126,12 @@ def refine(
     icp_method: Annotated[Optional[IcpMethod], typer.Option(help="fine registration: point-to-plane (default) or GICP")] = None,
     icp_voxel_size: Annotated[Optional[float], typer.Option(help="finest ICP voxel size in metres")] = None,
     band_height: Annotated[Optional[float], typer.Option(help="near-floor band height in metres (default 0.30)")] = None,
+    initial_rotation: Annotated[
+        Optional[float], typer.Option(help="how far the initial calibration's rotations can be off, degrees (default 3, ArUco's worst case)")
+    ] = None,
+    initial_translation: Annotated[
+        Optional[float], typer.Option(help="how far its positions can be off, metres (default 0.10); a tighter bound rejects wrong matches sooner")
+    ] = None,
     colmap_model: Annotated[Optional[Path], typer.Option(help="COLMAP sparse model whose rig sensor poses to update (backed up first)")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="calibration.json with true poses: print the errors against it")] = None,
     world_frame: Annotated[str, typer.Option(help="MCAP: tf frame the camera poses are chained from (REP 103, Z-up)")] = "map",
@@ -137,7 +145,14 @@ def refine(
     from .pipeline import load_config, refine as run_refine, write_outputs
 
     cfg = load_config(config)
-    for flag, value in {"icp_method": icp_method and icp_method.value, "icp_voxel_size": icp_voxel_size, "band_height": band_height}.items():
+    flags = {
+        "icp_method": icp_method and icp_method.value,
+        "icp_voxel_size": icp_voxel_size,
+        "band_height": band_height,
+        "initial_rotation": initial_rotation,
+        "initial_translation": initial_translation,
+    }
+    for flag, value in flags.items():
         if value is not None:
             _set(cfg, *STAGE_FLAGS[flag], value)
     truth_cal = read_calibration(truth) if truth else None

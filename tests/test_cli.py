@@ -102,10 +102,14 @@ def test_stage_flags_reach_the_stage_config(monkeypatch, rig_files, tmp_path, ca
         raise cli.InputError("stop here")
 
     monkeypatch.setattr("rigcal.pipeline.refine", fake_refine)
-    code = main(["refine", str(rig_files[0]), "--icp-method", "gicp", "--icp-voxel-size", "0.05", "--band-height", "0.25", "-o", str(tmp_path)])
+    code = main(
+        ["refine", str(rig_files[0]), "--icp-method", "gicp", "--icp-voxel-size", "0.05", "--band-height", "0.25",
+         "--initial-rotation", "1", "--initial-translation", "0.025", "-o", str(tmp_path)]
+    )
     assert code == 2
     config = IcpStage.Config(**seen["icp"])
     assert config.fine.method == "gicp" and config.band.voxel_size == 0.05 and config.band.band_height == 0.25
+    assert config.coarse.initial_rotation_deg == 1.0 and config.coarse.initial_translation_m == 0.025
 
 
 def test_reading_an_hdf5_file_loads_no_mcap_code(rig_files):
