@@ -290,6 +290,8 @@ class CameraBand:
     name: str
     raw: BandPoints
     levels: list[BandCloud]  # coarse to fine, with normals
+    pooled: CameraPoints  # camera frame, pooled: what the band is selected from at any pose
+    floor_y: float = 0.0
 
     @property
     def center(self) -> np.ndarray:
@@ -311,4 +313,11 @@ def camera_band(
     pooled = pool_blocks(cam, intrinsics, block_size(intrinsics, config, noise), config)
     raw = select_band(pooled, world_from_camera, config, floor_y, intrinsics.fx * baseline_m)
     raw.exact = noise < config.pool_min_noise_m
-    return CameraBand(name, raw, [build_cloud(raw, v, config) for v in level_voxels])
+    return CameraBand(name, raw, [build_cloud(raw, v, config) for v in level_voxels], pooled, floor_y)
+
+
+def band_at(band: CameraBand, world_from_camera: np.ndarray, level_voxels: list[float], config: BandConfig) -> CameraBand:
+    """The same camera's band with the camera at ``world_from_camera``: selected and voxelised again, not pooled again."""
+    raw = select_band(band.pooled, world_from_camera, config, band.floor_y, band.raw.focal_baseline)
+    raw.exact = band.raw.exact
+    return CameraBand(band.name, raw, [build_cloud(raw, v, config) for v in level_voxels], band.pooled, band.floor_y)

@@ -19,7 +19,7 @@ from rigcal.stages import StageContext, StageReport
 from rigcal.unproject import ZED_BASELINE_M, CameraPoints, UnprojectConfig, unproject
 
 from . import posegraph
-from .band import CameraBand, camera_band
+from .band import CameraBand, band_at, camera_band
 from .coarse import coarse_inputs
 from .config import IcpConfig
 from .edge import PairInputs, PairOutcome, register_pair
@@ -74,7 +74,9 @@ class IcpStage:
         for round_ in range(1, config.rounds + 1):
             if round_ > 1:
                 ctx.progress(f"icp: near-floor bands where round {round_ - 1} put the cameras")
-                inputs = {n: self._inputs(b, config, coarse=False) for n, b in self._bands(ctx, config, None, solved).items()}
+                voxels = [f * config.band.voxel_size for f in config.fine.levels]
+                moved = in_parallel(lambda b: band_at(b, solved[b.name], voxels, config.band), list(bands.values()))
+                inputs = {b.name: self._inputs(b, config, coarse=False) for b in moved}
             applied = [solved[p.source] @ poses.invert(ground[p.source]) @ ground[p.target] @ poses.invert(solved[p.target]) for p in pairs]
             outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, applied)
             measured_at = solved
@@ -184,24 +186,20 @@ class IcpStage:
                 out[name] = unproject(ctx.rig.sensors[name], ctx.observations[name], unproject_config)
         return out
 
-    def _bands(
-        self, ctx: StageContext, config: IcpConfig, report: StageReport | None, at: dict[str, np.ndarray] | None = None
-    ) -> dict[str, CameraBand]:
-        """Every camera's band at the poses ``at`` (default: the rig's); with a report, judged and recorded."""
+    def _bands(self, ctx: StageContext, config: IcpConfig, report: StageReport) -> dict[str, CameraBand]:
+        """Every camera's band where the ground stage put it, judged and recorded."""
         voxels = [f * config.band.voxel_size for f in config.fine.levels]
-        where = at or ctx.rig.world_from_camera
 
         def build(item: tuple[str, CameraPoints]) -> CameraBand:
             name, cam = item
             sensor = ctx.rig.sensors[name]
-            return camera_band(name, cam, sensor.intrinsics, where[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M)
+            return camera_band(
+                name, cam, sensor.intrinsics, ctx.rig.world_from_camera[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M
+            )
 
         bands: dict[str, CameraBand] = {}
         for band in in_parallel(build, list(self._points(ctx, config).items())):
             name = band.name
-            if report is None:  # a later round: the cameras were judged on the first one
-                bands[name] = band
-                continue
             finest = band.levels[-1]
             report.cameras[name] = {
                 "band_points": int(len(band.raw.points)),
@@ -220,8 +218,6 @@ class IcpStage:
                 report.cameras[name]["status"] = "no_band"
                 continue
             bands[name] = band
-        if report is None:
-            return bands
         missing = [n for n in ctx.rig.names if n not in report.cameras]
         for name in missing:
             ctx.warn(STAGE, f"camera '{name}' has no depth; it was left as it was", name)
