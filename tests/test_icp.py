@@ -17,7 +17,7 @@ from rigcal_icp.config import EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.fine import Level, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
-from rigcal_icp.posegraph import Edge, solve
+from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
 
 
 def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -87,6 +87,42 @@ def test_graph_down_weights_one_bad_edge():
     plain_rot, plain_trans = _max_error(plain, truth)
     assert rot < 0.02 and trans < 0.002  # the bad edge (2.9°, 10 cm) barely matters
     assert plain_rot > 10 * rot and plain_trans > 10 * trans
+
+
+def _resolved_innovations(initial, reference, edges, config, start):
+    """Reference for the leave-one-out test: solve the graph again without each edge, then test the edge."""
+    names, out = list(initial), []
+    for k, e in enumerate(edges):
+        others = edges[:k] + edges[k + 1 :]
+        loop = e.target in connected_to(e.source, names, others)
+        out.append(innovation_without(e, others, initial, reference, config, None, start) if loop else float("nan"))
+    return out
+
+
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_graph_leave_one_out_innovation_matches_solving_again_without_the_edge(seed):
+    """The consistency test's one-linearisation innovations equal those of re-solving the graph without
+    each edge: on slightly noisy edges, one of them 1° / 3 cm off, and a floor-only edge."""
+    rng = np.random.default_rng(seed)
+    names, truth, initial, edges = _graph(seed=seed, n=5)
+    info = edges[0].information
+    noisy = []
+    for k, e in enumerate(edges):
+        off = _random_pose(rng, 1.0, 0.03) if k == 2 else _random_pose(rng, 0.03, 0.001)
+        noisy.append(Edge(e.source, e.target, off @ e.measurement, info, e.center, e.anchor))
+    # A floor-only pair (sees rx, rz, ty) next to a full one: its unseen directions must not count.
+    noisy.append(Edge(names[0], names[1], noisy[0].measurement, np.diag([1e6, 0, 1e6, 0, 1e5, 0]), noisy[0].center, noisy[0].anchor))
+    for prior_weight in (0.0, 1.0):  # with the prior, the initial tilts (up to 2° off) disagree with every edge
+        config = GraphConfig(prior_weight=prior_weight, robust="none")
+        base = _solve(initial, names[0], noisy, config)
+        fast = _Problem(initial, names[0], noisy, config).leave_one_out(base.poses)
+        slow = _resolved_innovations(initial, names[0], noisy, config, base.poses)
+        assert np.isfinite(fast).all() and fast[2] > 10
+        np.testing.assert_allclose(fast, slow, rtol=0.01, atol=1e-3)
+        if prior_weight == 0.0:
+            assert int(np.argmax(fast)) == 2
+    tested = solve(initial, names[0], noisy, GraphConfig(prior_weight=0.0))
+    assert tested.rejected == [2] and max(v for k, v in enumerate(tested.innovation) if k != 2) < 1
 
 
 def test_graph_pitch_roll_prior_weight():

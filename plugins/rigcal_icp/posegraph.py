@@ -32,7 +32,12 @@ pull.
 
 Robustness: first an innovation test (each edge that closes a loop against
 the poses the other edges predict, 99.9 %; the worst offender is cut out and
-the test repeated), then least squares and IRLS with a Cauchy (or Huber)
+the test repeated). What the other edges predict is taken from one
+linearisation of the whole graph, with the edge's own terms subtracted from
+the normal equations, instead of solving the graph again without each edge
+(the same scores to within 1 %, tested; a 12-camera rig's pose graph went from
+about 5.5 s to 0.6 s); the worst edge and its near-ties are then scored by
+solving again without each, so that the order of near-ties is exact. Then least squares and IRLS with a Cauchy (or Huber)
 weight on each edge's whitened residual per observable degree of freedom, so
 one bad edge in a loop is removed or down-weighted rather than shared out.
 The pitch/roll prior (and a height prior, both scaled by ``prior_weight``)
@@ -56,6 +61,7 @@ from .correction import log_about
 
 UP = np.array([0.0, 1.0, 0.0])
 LENGTH_SCALE_M = 1.0  # metres per radian when comparing rotation and translation directions
+ANCHOR_INFO = 1e12  # gauge mode: the reference's yaw and horizontal position, held at their initial values
 
 
 @dataclass
@@ -175,6 +181,154 @@ def _robust_weight(kind: str, chi: float, scale: float) -> float:
     return 1.0
 
 
+class _Problem:
+    """The normal equations of one graph: the free nodes' columns, the priors and the edges in use.
+
+    The priors refer to ``initial``; cameras not connected to ``reference`` are left out.
+    """
+
+    def __init__(self, initial, reference, edges, config: GraphConfig, prior_scale=None):
+        names = list(initial)
+        reach = connected_to(reference, names, edges)
+        gauge = config.reference == "gauge"
+        self.initial, self.reference, self.config = initial, reference, config
+        self.names = names
+        self.free = [n for n in names if n in reach and (gauge or n != reference)]
+        self.unconnected = [n for n in names if n not in reach]
+        self.used_index = [k for k, e in enumerate(edges) if e.source in reach and e.target in reach]
+        self.used = [edges[k] for k in self.used_index]
+        self.col = {n: 6 * k for k, n in enumerate(self.free)}
+        self.size = 6 * len(self.free)
+        self.dofs = [max(e.dof, 1) for e in self.used]
+        self.prior_info = config.prior_weight / np.radians(config.prior_std_deg) ** 2
+        self.height_info = config.prior_weight / (config.height_prior_std_mm / 1000.0) ** 2
+        self.prior_scale = prior_scale or {}
+        self.stay = np.r_[
+            np.full(3, 1.0 / np.radians(config.unobserved_rotation_deg) ** 2), np.full(3, 1.0 / config.unobserved_translation_m**2)
+        ]
+        self.unit = np.tile([LENGTH_SCALE_M] * 3 + [1.0] * 3, len(self.free))  # radians → metres at 1 m, for comparing directions
+        self.min_information = 1.0 / (config.solve_max_std_mm / 1000.0) ** 2
+
+    def chis(self, state: dict[str, np.ndarray]) -> list[float]:
+        out = []
+        for e, dof in zip(self.used, self.dofs):
+            r = edge_residual(e, state[e.source], state[e.target])
+            out.append(float(np.sqrt(max(r @ e.information @ r, 0.0) / dof)))
+        return out
+
+    def blocks(self, edge: Edge, ji: np.ndarray, jj: np.ndarray) -> list[tuple[int, np.ndarray]]:
+        """(column, Jacobian) of the edge's ends that are free."""
+        return [(self.col[n], j) for n, j in ((edge.source, ji), (edge.target, jj)) if n in self.col]
+
+    def linearise(self, state: dict[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        return [edge_jacobians(e, state[e.source], state[e.target]) for e in self.used]
+
+    def system(self, state, weights, terms=None):
+        """``(A, g, cost)`` at ``state``; ``terms`` from :meth:`linearise` (computed when not given)."""
+        a = np.zeros((self.size, self.size))
+        g = np.zeros(self.size)
+        cost = 0.0
+        for e, w, (r, ji, jj) in zip(self.used, weights, terms or self.linearise(state)):
+            info = w * e.information
+            cost += float(r @ info @ r)
+            blocks = self.blocks(e, ji, jj)
+            for ca, ja in blocks:
+                g[ca : ca + 6] += ja.T @ info @ r
+                for cb, jb in blocks:
+                    a[ca : ca + 6, cb : cb + 6] += ja.T @ info @ jb
+        for n in self.free:
+            c = self.col[n]
+            p_info = self.prior_info * self.prior_scale.get(n, 1.0)
+            if p_info > 0:
+                r, jac = tilt_residual(state[n], self.initial[n])
+                cost += p_info * float(r @ r)
+                g[c : c + 6] += p_info * jac.T @ r
+                a[c : c + 6, c : c + 6] += p_info * jac.T @ jac
+                dy = state[n][1, 3] - self.initial[n][1, 3]
+                h_info = self.height_info * p_info / self.prior_info
+                cost += h_info * dy * dy
+                g[c + 4] += h_info * dy
+                a[c + 4, c + 4] += h_info
+            if n == self.reference:
+                anchor = self._anchor(state[n])
+                cost += ANCHOR_INFO * float(anchor @ anchor)
+                for k, idx in enumerate((1, 3, 5)):
+                    g[c + idx] += ANCHOR_INFO * anchor[k]
+                    a[c + idx, c + idx] += ANCHOR_INFO
+            # Fixed damping, not a cost term: it stops steps along directions no
+            # edge observes (their gradient is exactly zero) without biasing the
+            # solution along the observed ones, and bounds their covariance.
+            a[c : c + 6, c : c + 6] += np.diag(self.stay)
+        return a, g, cost
+
+    def cost(self, state, weights) -> float:
+        """The cost alone (trial steps): no Jacobians."""
+        total = 0.0
+        for e, w in zip(self.used, weights):
+            r = edge_residual(e, state[e.source], state[e.target])
+            total += w * float(r @ e.information @ r)
+        for n in self.free:
+            p_info = self.prior_info * self.prior_scale.get(n, 1.0)
+            if p_info > 0:
+                r, _ = tilt_residual(state[n], self.initial[n])
+                dy = state[n][1, 3] - self.initial[n][1, 3]
+                total += p_info * float(r @ r) + self.height_info * p_info / self.prior_info * dy * dy
+            if n == self.reference:
+                anchor = self._anchor(state[n])
+                total += ANCHOR_INFO * float(anchor @ anchor)
+        return total
+
+    def _anchor(self, pose: np.ndarray) -> np.ndarray:
+        """The reference's yaw and horizontal position against its initial pose (gauge mode)."""
+        start = self.initial[self.reference]
+        rot = poses.so3_log(pose[:3, :3] @ start[:3, :3].T)
+        return np.array([rot[1], pose[0, 3] - start[0, 3], pose[2, 3] - start[2, 3]])
+
+    def step(self, a: np.ndarray, g: np.ndarray, lam: float = 0.0) -> np.ndarray:
+        """Damped Gauss-Newton step. Directions the whole graph knows worse than
+        ``solve_max_std_mm`` are not moved at all (truncated eigen-solve): a tiny
+        inconsistency elsewhere must not push a camera a metre along a corridor
+        that no edge can see."""
+        unit = self.unit
+        eigval, eigvec = np.linalg.eigh(a / unit[:, None] / unit[None, :])
+        kept = eigval >= self.min_information
+        vk, wk = eigvec[:, kept], eigval[kept]
+        return -(vk @ ((vk.T @ (g / unit)) / (wk * (1.0 + lam)))) / unit
+
+    def moved(self, state, step):
+        out = dict(state)
+        for n in self.free:
+            out[n] = _update(state[n], step[self.col[n] : self.col[n] + 6])
+        return out
+
+    def leave_one_out(self, state: dict[str, np.ndarray]) -> list[float]:
+        """Each edge's innovation (see :func:`innovation_ratio`) against the poses the
+        other edges predict, from one linearisation at ``state`` (a solution with
+        every edge): the rest's solution is one Gauss-Newton step from ``state``
+        without the edge, its covariance the inverse of the rest's normal matrix.
+        NaN for an edge that closes no loop."""
+        terms = self.linearise(state)
+        a, g, _ = self.system(state, [1.0] * len(self.used), terms)
+        out = []
+        for k, (e, (r, ji, jj)) in enumerate(zip(self.used, terms)):
+            others = self.used[:k] + self.used[k + 1 :]
+            if e.target not in connected_to(e.source, self.names, others):
+                out.append(float("nan"))  # no loop through this edge: nothing to test it against
+                continue
+            blocks = self.blocks(e, ji, jj)
+            a_rest, g_rest = a.copy(), g.copy()
+            for ca, ja in blocks:
+                g_rest[ca : ca + 6] -= ja.T @ e.information @ r
+                for cb, jb in blocks:
+                    a_rest[ca : ca + 6, cb : cb + 6] -= ja.T @ e.information @ jb
+            dx = self.step(a_rest, g_rest)
+            cov = np.linalg.inv(a_rest)
+            predicted = r + sum(ja @ dx[ca : ca + 6] for ca, ja in blocks)
+            spread = sum(ja @ cov[ca : ca + 6, cb : cb + 6] @ jb.T for ca, ja in blocks for cb, jb in blocks)
+            out.append(innovation_ratio(e.information, predicted, spread if blocks else np.zeros((6, 6))))
+        return out
+
+
 def _solve(
     initial: dict[str, np.ndarray],
     reference: str,
@@ -184,85 +338,13 @@ def _solve(
     start: dict[str, np.ndarray] | None = None,
 ) -> GraphResult:
     """One robust solve. The priors refer to ``initial``; iterations start from ``start`` (default: ``initial``)."""
-    names = list(initial)
-    reach = connected_to(reference, names, edges)
-    gauge = config.reference == "gauge"
-    free = [n for n in names if n in reach and (gauge or n != reference)]
-    unconnected = [n for n in names if n not in reach]
-    used = [e for e in edges if e.source in reach and e.target in reach]
-    col = {n: 6 * k for k, n in enumerate(free)}
-    size = 6 * len(free)
+    problem = _Problem(initial, reference, edges, config, prior_scale)
+    free, col = problem.free, problem.col
     x = {n: np.array(p, dtype=float) for n, p in (start or initial).items()}
     if not free:
-        return GraphResult(x, {}, [1.0] * len(edges), [0.0] * len(edges), [], unconnected, 0, True)
+        return GraphResult(x, {}, [1.0] * len(edges), [0.0] * len(edges), [], problem.unconnected, 0, True)
 
-    prior_info = config.prior_weight / np.radians(config.prior_std_deg) ** 2
-    height_info = config.prior_weight / (config.height_prior_std_mm / 1000.0) ** 2
-    anchor_info = 1e12  # the reference's yaw and horizontal position: the gauge of the problem
-    stay = np.r_[np.full(3, 1.0 / np.radians(config.unobserved_rotation_deg) ** 2), np.full(3, 1.0 / config.unobserved_translation_m**2)]
-    dofs = [max(e.dof, 1) for e in used]
-
-    def chis(state: dict[str, np.ndarray]) -> list[float]:
-        out = []
-        for e, dof in zip(used, dofs):
-            r = edge_residual(e, state[e.source], state[e.target])
-            out.append(float(np.sqrt(max(r @ e.information @ r, 0.0) / dof)))
-        return out
-
-    def system(state: dict[str, np.ndarray], weights: list[float], linearise: bool = True):
-        a = np.zeros((size, size))
-        g = np.zeros(size)
-        cost = 0.0
-        for e, w in zip(used, weights):
-            if not linearise:  # the cost alone (trial steps): no Jacobians
-                r = edge_residual(e, state[e.source], state[e.target])
-                cost += w * float(r @ e.information @ r)
-                continue
-            r, ji, jj = edge_jacobians(e, state[e.source], state[e.target])
-            info = w * e.information
-            cost += float(r @ info @ r)
-            blocks = []
-            if e.source in col:
-                blocks.append((col[e.source], ji))
-            if e.target in col:
-                blocks.append((col[e.target], jj))
-            for ca, ja in blocks:
-                g[ca : ca + 6] += ja.T @ info @ r
-                for cb, jb in blocks:
-                    a[ca : ca + 6, cb : cb + 6] += ja.T @ info @ jb
-        for n in free:
-            c = col[n]
-            p_info = prior_info * (1.0 if prior_scale is None else prior_scale.get(n, 1.0))
-            if p_info > 0:
-                r, jac = tilt_residual(state[n], initial[n])
-                cost += p_info * float(r @ r)
-                g[c : c + 6] += p_info * jac.T @ r
-                a[c : c + 6, c : c + 6] += p_info * jac.T @ jac
-            if p_info > 0:
-                dy = state[n][1, 3] - initial[n][1, 3]
-                h_info = height_info * p_info / prior_info
-                cost += h_info * dy * dy
-                g[c + 4] += h_info * dy
-                a[c + 4, c + 4] += h_info
-            if n == reference:
-                rot = poses.so3_log(state[n][:3, :3] @ initial[n][:3, :3].T)
-                anchor = np.array([rot[1], state[n][0, 3] - initial[n][0, 3], state[n][2, 3] - initial[n][2, 3]])
-                cost += anchor_info * float(anchor @ anchor)
-                for k, idx in enumerate((1, 3, 5)):
-                    g[c + idx] += anchor_info * anchor[k]
-                    a[c + idx, c + idx] += anchor_info
-            # Fixed damping, not a cost term: it stops steps along directions no
-            # edge observes (their gradient is exactly zero) without biasing the
-            # solution along the observed ones, and bounds their covariance.
-            a[c : c + 6, c : c + 6] += np.diag(stay)
-        return a, g, cost
-
-    def cost_of(state, weights) -> float:
-        return system(state, weights, linearise=False)[2]
-
-    weights = [1.0] * len(used)
-    unit = np.tile([LENGTH_SCALE_M] * 3 + [1.0] * 3, len(free))  # radians → metres at 1 m, for comparing directions
-    min_information = 1.0 / (config.solve_max_std_mm / 1000.0) ** 2
+    weights = [1.0] * len(problem.used)
     lam = 1e-4
     converged = False
     robust_phase = config.robust == "none"
@@ -270,23 +352,14 @@ def _solve(
     it = 0
     for it in range(1, config.max_iterations + 1):
         if robust_phase and config.robust != "none":
-            weights = [_robust_weight(config.robust, c, config.robust_scale) for c in chis(x)]
-        a, g, cost = system(x, weights)
+            weights = [_robust_weight(config.robust, c, config.robust_scale) for c in problem.chis(x)]
+        a, g, cost = problem.system(x, weights)
         history.append(cost)
         step = None
-        # Directions the whole graph knows worse than ``solve_max_std_mm`` are not moved at all
-        # (truncated eigen-solve): a tiny inconsistency elsewhere must not push a camera a metre
-        # along a corridor that no edge can see.
-        eigval, eigvec = np.linalg.eigh(a / unit[:, None] / unit[None, :])
-        kept = eigval >= min_information
-        vk, wk = eigvec[:, kept], eigval[kept]
-        gk = vk.T @ (g / unit)
         for _ in range(10):
-            trial_step = -(vk @ (gk / (wk * (1.0 + lam)))) / unit
-            trial = dict(x)
-            for n in free:
-                trial[n] = _update(x[n], trial_step[col[n] : col[n] + 6])
-            if cost_of(trial, weights) <= cost * (1.0 + 1e-12):
+            trial_step = problem.step(a, g, lam)
+            trial = problem.moved(x, trial_step)
+            if problem.cost(trial, weights) <= cost * (1.0 + 1e-12):
                 x = trial
                 step = trial_step
                 lam = max(lam / 10.0, 1e-9)
@@ -299,16 +372,16 @@ def _solve(
                 break
             robust_phase = True
     if config.robust != "none":
-        weights = [_robust_weight(config.robust, c, config.robust_scale) for c in chis(x)]
-    a, _, cost = system(x, weights)
+        weights = [_robust_weight(config.robust, c, config.robust_scale) for c in problem.chis(x)]
+    a, _, cost = problem.system(x, weights)
     cov_all = np.linalg.inv(a)
     covariance = {n: cov_all[col[n] : col[n] + 6, col[n] : col[n] + 6] for n in free}
     joint = {(m, n): cov_all[col[m] : col[m] + 6, col[n] : col[n] + 6] for m in free for n in free}
-    final_chi = chis(x)
-    by_edge = {id(e): (w, c) for e, w, c in zip(used, weights, final_chi)}
-    edge_weights = [by_edge.get(id(e), (0.0, float("nan")))[0] for e in edges]
-    edge_chi = [by_edge.get(id(e), (0.0, float("nan")))[1] for e in edges]
-    return GraphResult(x, covariance, edge_weights, edge_chi, free, unconnected, it, converged, cost, history, joint)
+    edge_weights = [0.0] * len(edges)
+    edge_chi = [float("nan")] * len(edges)
+    for k, w, c in zip(problem.used_index, weights, problem.chis(x)):
+        edge_weights[k], edge_chi[k] = w, c
+    return GraphResult(x, covariance, edge_weights, edge_chi, free, problem.unconnected, it, converged, cost, history, joint)
 
 
 # 99.9 % quantiles of χ² with 1..6 degrees of freedom.
@@ -326,29 +399,39 @@ def surprise(previous: GraphResult, poses_now: dict[str, np.ndarray]) -> dict[st
     return out
 
 
-def innovation(edge: Edge, rest: GraphResult) -> float:
-    """χ² of an edge against the poses the other edges predict, over its 99.9 % quantile (> 1: inconsistent).
+def innovation_ratio(information: np.ndarray, residual: np.ndarray, spread: np.ndarray) -> float:
+    """χ² of an edge's residual over its 99.9 % quantile (> 1: inconsistent).
 
-    The residual's covariance is the edge's own plus what the rest of the graph
-    leaves uncertain in the relative pose, both restricted to the directions
-    the edge observes.
+    The residual's covariance is the edge's own plus ``spread``, what the rest
+    of the graph leaves uncertain in the relative pose, both restricted to the
+    directions the edge observes.
     """
-    xi, xj = rest.poses[edge.source], rest.poses[edge.target]
-    r, ji, jj = edge_jacobians(edge, xi, xj)
-    zero = np.zeros((6, 6))
-
-    def block(m, n):
-        return rest.joint.get((m, n), zero)
-
-    pred = ji @ block(edge.source, edge.source) @ ji.T + jj @ block(edge.target, edge.target) @ jj.T
-    pred += ji @ block(edge.source, edge.target) @ jj.T + jj @ block(edge.target, edge.source) @ ji.T
-    w, v = np.linalg.eigh(edge.information)
+    w, v = np.linalg.eigh(information)
     seen = w > 1e-9 * max(w.max(), 1e-300)
     v = v[:, seen]
-    cov = np.diag(1.0 / w[seen]) + v.T @ pred @ v
-    rr = v.T @ r
-    chi2 = float(rr @ np.linalg.solve(cov, rr))
-    return chi2 / CHI2_999[int(seen.sum())]
+    cov = np.diag(1.0 / w[seen]) + v.T @ spread @ v
+    rr = v.T @ residual
+    return float(rr @ np.linalg.solve(cov, rr)) / CHI2_999[int(seen.sum())]
+
+
+NEAR_TIE = 0.8  # linearised innovations within this fraction of the worst are checked by solving again
+
+
+def innovation_without(
+    edge: Edge,
+    others: list[Edge],
+    initial: dict[str, np.ndarray],
+    reference: str,
+    config: GraphConfig,
+    prior_scale: dict[str, float] | None,
+    start: dict[str, np.ndarray],
+) -> float:
+    """The edge's innovation (:func:`innovation_ratio`) against the graph of ``others`` solved from ``start``."""
+    rest = _solve(initial, reference, others, config, prior_scale, start)
+    r, ji, jj = edge_jacobians(edge, rest.poses[edge.source], rest.poses[edge.target])
+    ends = [(n, j) for n, j in ((edge.source, ji), (edge.target, jj)) if n in rest.solved]
+    spread = sum((ja @ rest.joint[(m, n)] @ jb.T for m, ja in ends for n, jb in ends), np.zeros((6, 6)))
+    return innovation_ratio(edge.information, r, spread)
 
 
 def solve(
@@ -362,7 +445,8 @@ def solve(
     """Solve the graph; cameras not connected to ``reference`` stay as they were.
 
     With ``config.consistency_test`` every edge that closes a loop is checked
-    against the poses the other edges predict (an innovation test at 99.9 %);
+    against the poses the other edges predict (an innovation test at 99.9 %,
+    :meth:`_Problem.leave_one_out`);
     the most inconsistent one is removed and the test repeated, so a bad edge
     is cut out before it is averaged in. Then one robust (IRLS) solve.
     ``prior_scale`` (default 1 for every camera) scales the pitch/roll prior
@@ -374,22 +458,28 @@ def solve(
     active = list(range(len(edges)))
     rejected: list[int] = []
     scores = [float("nan")] * len(edges)
-    names = list(initial)
     quick = config.model_copy(update={"robust": "none", "max_iterations": 15})
     while config.consistency_test and len(active) > 1:
-        base = _solve(initial, reference, [edges[k] for k in active], quick, prior_scale, start)
-        worst, worst_score = None, 1.0
-        for k in active:
-            others = [edges[m] for m in active if m != k]
-            e = edges[k]
-            reach = connected_to(e.source, names, others)
-            if e.target not in reach:
-                continue  # no loop through this edge: nothing to test it against
-            rest = _solve(initial, reference, others, quick, prior_scale, start=base.poses)
-            scores[k] = innovation(e, rest)
-            if scores[k] > worst_score:
-                worst, worst_score = k, scores[k]
-        if worst is None:
+        kept = [edges[k] for k in active]
+        base = _solve(initial, reference, kept, quick, prior_scale, start)
+        problem = _Problem(initial, reference, kept, quick, prior_scale)
+        for m, score in zip(problem.used_index, problem.leave_one_out(base.poses)):
+            scores[active[m]] = score
+        flagged = sorted((k for k in active if scores[k] > 1.0), key=lambda k: -scores[k])
+        if not flagged:
+            break
+        # The linearisation ranks the edges; the worst and its near-ties (real rooms
+        # have them) are decided by solving the graph again without each of them,
+        # all flagged edges when none of those is inconsistent after all.
+        near = [k for k in flagged if scores[k] >= NEAR_TIE * scores[flagged[0]]]
+        for group in (near, flagged[len(near) :]):
+            for k in group:
+                others = [edges[m] for m in active if m != k]
+                scores[k] = innovation_without(edges[k], others, initial, reference, quick, prior_scale, base.poses)
+            if max(scores[k] for k in group) > 1.0:
+                break
+        worst = max(flagged, key=lambda k: scores[k])
+        if not scores[worst] > 1.0:
             break
         active.remove(worst)
         rejected.append(worst)
