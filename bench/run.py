@@ -59,6 +59,7 @@ def accuracy_cases(quick: bool) -> list[Case]:
         Case("furnished, realistic, 1°/2.5 cm", from_truth=True, recipe=True),
         Case("furnished, realistic, 1°/2.5 cm, GICP", method="gicp"),
         Case("furnished, realistic, 3°/10 cm", init_rotation=3.0, init_translation=0.10, recipe=True),
+        Case("furnished, realistic without the static bias, 1°/2.5 cm", noise="unbiased", from_truth=True),
         Case("noise-free, 1°/2.5 cm", scene="noise-free", noise="none", from_truth=True),
         Case("bare room, realistic, 1°/2.5 cm", scene="bare", from_truth=True, recipe=True),
         Case("corridor (6 cameras), realistic, 1°/2.5 cm", scene="corridor", from_truth=True, recipe=True),
@@ -396,10 +397,17 @@ def render_targets(cases: list[Case]) -> list[str]:
         return []
     lines = ["", "## Issue #4's targets against these measurements", "", "| target | measured | met |", "|---|---|---|"]
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
+    unbiased = _find(cases, scene="furnished", noise="unbiased", init_rotation=1.0)
+    without_bias = []
+    if unbiased:
+        r = unbiased.results["rigcal"]
+        without_bias = [f"  The same furnished scene with the same noise but no static bias gives {r['rotation_deg']:.3f}° /",
+                        f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}° (the *realistic without the static bias* row)."]
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
               "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
               "  *from truth* column), and the noise-free rows show the method itself reaching 0.001° / 0.1 mm.",
+              *without_bias,
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
               "  along-corridor offset is barely observed (rigcal warns which directions of which camera no edge sees and",
               "  leaves them as they were); from the truth that direction starts right, from 1°/2.5 cm or 3°/10 cm it",

@@ -50,6 +50,7 @@ class OutputFormat(str, Enum):
 class Noise(str, Enum):
     none = "none"
     realistic = "realistic"
+    unbiased = "unbiased"
     strong = "strong"
 
 
@@ -337,7 +338,7 @@ def synth(
     scene: Annotated[str, typer.Option(help="furnished, bare, corridor or noise-free")] = "furnished",
     cameras: Annotated[Optional[int], typer.Option(help="number of cameras (default: the scene's)")] = None,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    noise: Annotated[Noise, typer.Option(help="stereo noise level")] = Noise.realistic,
+    noise: Annotated[Noise, typer.Option(help="stereo noise level (unbiased: realistic without its static disparity bias)")] = Noise.realistic,
     frames: Annotated[int, typer.Option(help="raw frames per camera")] = 10,
     width: Annotated[int, typer.Option(help="image width (height keeps 16:9)")] = 1280,
     height: Annotated[Optional[int], typer.Option(help="image height")] = None,

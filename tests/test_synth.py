@@ -240,6 +240,18 @@ def test_strong_noise_is_about_twice_realistic():
     assert 1.6 <= np.mean(ratios) <= 2.5
 
 
+def test_unbiased_noise_is_realistic_without_the_static_bias():
+    kw = dict(frames=8, seed=1, **SMALL)
+    realistic, unbiased = generate(noise="realistic", **kw), generate(noise="unbiased", **kw)
+    scale = SMALL["width"] / 1280  # bias figures are HD720 pixels
+    for name in realistic.truth.names:
+        assert 0.5 * 0.04 * scale < np.abs(realistic.disparity_bias[name]).max() <= 1.25 * 0.04 * scale + 1e-6
+        assert not unbiased.disparity_bias[name].any()
+        _, s1 = per_pixel_depth_std(realistic, name)
+        _, s2 = per_pixel_depth_std(unbiased, name)
+        assert np.median(s2) == pytest.approx(np.median(s1), rel=0.1)  # the same random noise
+
+
 def test_metric_noise_does_not_depend_on_the_resolution():
     def std_over_z2(width, height):
         scene = generate(frames=6, seed=1, width=width, height=height)

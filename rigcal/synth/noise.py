@@ -42,6 +42,9 @@ class NoiseModel:
 
 NOISE_MODELS = {
     "realistic": NoiseModel(),
+    # The realistic model without its static bias field: separates what the bias
+    # costs (no rigid registration can remove it) from the rest of the noise.
+    "unbiased": NoiseModel(bias_amplitude_px=0.0),
     "strong": NoiseModel(0.3, 0.08, 0.5, 0.03, 0.05, 0.14, 0.28, 0.3, 12.0),
 }
 
