@@ -37,9 +37,10 @@ linearisation of the whole graph, with the edge's own terms subtracted from
 the normal equations, instead of solving the graph again without each edge
 (the same scores to within 1 %, tested; a 12-camera rig's pose graph went from
 about 5.5 s to 0.6 s); the worst edge and its near-ties are then scored by
-solving again without each, so that the order of near-ties is exact. Then least squares and IRLS with a Cauchy (or Huber)
-weight on each edge's whitened residual per observable degree of freedom, so
-one bad edge in a loop is removed or down-weighted rather than shared out.
+solving again without each, so that the order of near-ties is exact. Then
+least squares and IRLS with a Cauchy (or Huber) weight on each edge's
+whitened residual per observable degree of freedom, so one bad edge in a loop
+is removed or down-weighted rather than shared out.
 The pitch/roll prior (and a height prior, both scaled by ``prior_weight``)
 keeps each camera's levelling where the ground stage put it. Directions the
 whole graph knows worse than ``solve_max_std_mm`` are not moved at all
