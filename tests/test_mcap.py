@@ -220,6 +220,40 @@ def test_iter_frame_sets_groups_by_nearest_stamp(scene, ros2_file):
     assert len(alone) == 4 and all(set(s.depth) == {"cam1"} for s in alone)
 
 
+@pytest.mark.parametrize("complete_only", [True, False])
+def test_an_undecodable_frame_does_not_hold_up_the_later_sets(scene, ros2_file, monkeypatch, complete_only):
+    """One camera's frame of the first set cannot be decoded: that set loses it, and every later set is
+    still yielded as soon as its own frames are read (not after the whole file)."""
+    import rigcal.io.mcap.framesets as framesets
+
+    path, _ = ros2_file
+    first = int(scene.raw_frames["cam1"]["timestamp_ns"][0])
+    decoded = []
+
+    def depth_array(img, *args, **kwargs):
+        if img.stamp_ns == first:
+            raise ValueError("image data is cut short")
+        decoded.append(img.stamp_ns)
+        return real(img, *args, **kwargs)
+
+    real = framesets.depth_array
+    monkeypatch.setattr(framesets, "depth_array", depth_array)
+    names = scene.initial.names
+    seen = []
+    for fs in iter_frame_sets(path, complete_only=complete_only):
+        seen.append((fs.time_ns, set(fs.depth), len(decoded)))
+    stamps = list(scene.raw_frames["cam0"]["timestamp_ns"])
+    expected = stamps if not complete_only else stamps[1:]
+    assert [t for t, _, _ in seen] == expected
+    assert all(cams == set(names) for t, cams, _ in seen if t != stamps[0])
+    if not complete_only:
+        assert seen[0][1] == set(names) - {"cam1"}
+    # Streaming: when set k is yielded, at most the frames of the sets up to k (plus one in flight) are decoded.
+    for k, (_, _, n_decoded) in enumerate(seen):
+        sets_up_to = stamps.index(seen[k][0]) + 1
+        assert n_decoded <= len(names) * sets_up_to + len(names)
+
+
 def test_unsynchronised_streams_warn(scene6, tmp_path):
     path = tmp_path / "w.mcap"
     write_scene_mcap(scene6, path)

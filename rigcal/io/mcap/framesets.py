@@ -94,7 +94,8 @@ def iter_frame_sets(
     ``sync_tolerance_ms`` (a frame joins one set at most). ``complete_only`` keeps
     only sets in which every camera has a frame. Two passes over the file: stamps
     first, then the pixels of the frames that were grouped; memory holds only the
-    sets not yet complete.
+    sets not yet complete (a frame whose pixels cannot be decoded leaves its set
+    incomplete without holding up the later ones).
     """
     path = Path(path)
     with open_mcap(path) as box:
@@ -118,23 +119,29 @@ def iter_frame_sets(
     wanted = {(name, stamp): i for i, g in enumerate(sets) for name, stamp in g.items()}
     topic_of = {chosen[fid]: names[fid] for fid in chosen}
     filled: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
+    unreadable: dict[int, set[str]] = defaultdict(set)  # cameras of the set whose pixels could not be decoded
     ready: list[FrameSet] = []
     state = {"next": 0}
+
+    def settled(i: int) -> bool:
+        return len(filled.get(i, {})) + len(unreadable.get(i, ())) == len(sets[i])
 
     def want(topic: str, fid: str, img: Image) -> None:
         name = topic_of.get(topic)
         if name is None or names.get(fid) != name:
             return
         i = wanted.get((name, img.stamp_ns))
-        if i is None or name in filled[i]:
+        if i is None or i < state["next"] or name in filled[i] or name in unreadable[i]:
             return
         try:
             filled[i][name] = depth_array(img)
         except ValueError:
-            return
-        while state["next"] < len(sets) and len(filled.get(state["next"], {})) == len(sets[state["next"]]):
+            unreadable[i].add(name)  # the set is settled without it: later sets must not wait for it
+        while state["next"] < len(sets) and settled(state["next"]):
             k = state["next"]
-            ready.append(FrameSet(sets[k][ref], filled.pop(k)))
+            got, bad = filled.pop(k, {}), unreadable.pop(k, set())
+            if got and not (complete_only and bad):
+                ready.append(FrameSet(sets[k][ref], got))
             state["next"] += 1
 
     with open_mcap(path) as box:
@@ -143,7 +150,7 @@ def iter_frame_sets(
             p2.feed(*item)
             while ready:
                 yield ready.pop(0)
-    # Sets left incomplete (a frame unreadable in the second pass) are yielded as they are.
+    # Sets left incomplete (a frame missing from the second pass) are yielded as they are.
     for k in range(state["next"], len(sets)):
         got = filled.pop(k, {})
         if got and (not complete_only or len(got) == len(sets[k])):
