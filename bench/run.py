@@ -47,6 +47,7 @@ class Case:
     width: int = 1280
     height: int = 720
     frames: int = 10
+    seed: int = 1
     from_truth: bool = False
     recipe: bool = False
     real: str | None = None  # name of a real data set
@@ -71,6 +72,8 @@ def accuracy_cases(quick: bool) -> list[Case]:
             Case("bare room, realistic, 3°/10 cm", scene="bare", init_rotation=3.0, init_translation=0.10),
             Case("bare room, realistic, GICP", scene="bare", method="gicp"),
             Case("corridor, realistic, 3°/10 cm", scene="corridor", init_rotation=3.0, init_translation=0.10),
+            *(Case(f"corridor, realistic, 3°/10 cm, seed {seed}", scene="corridor", init_rotation=3.0, init_translation=0.10,
+                   seed=seed, from_truth=True) for seed in (2, 3, 4)),
             Case("corridor, realistic, GICP", scene="corridor", method="gicp"),
             Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
         ]
@@ -120,7 +123,7 @@ def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]
         import realdata as rd
 
         return rd.build(realdata, case.real, workdir)
-    cmd = RIGCAL + ["synth", str(workdir), "--scene", case.scene, "--noise", case.noise, "--seed", "1",
+    cmd = RIGCAL + ["synth", str(workdir), "--scene", case.scene, "--noise", case.noise, "--seed", str(case.seed),
                     "--frames", str(case.frames), "--width", str(case.width), "--height", str(case.height),
                     "--init-rotation", str(case.init_rotation), "--init-translation", str(case.init_translation)]
     if case.cameras:
@@ -357,9 +360,9 @@ def render_targets(cases: list[Case]) -> list[str]:
         add("noise-free: 0.005° / 1 mm relative, 0.005° gravity, 0.5 mm height", f"{rot:.4f}° / {trans:.2f} mm, {grav:.4f}°, {height:.2f} mm",
             rot <= 0.005 and trans <= 1.0 and grav <= 0.005 and height <= 0.5)
     for scene in ("furnished", "bare", "corridor"):
-        one = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane")
-        three = _find(cases, scene=scene, noise="realistic", init_rotation=3.0, method="point_to_plane")
-        gicp = _find(cases, scene=scene, noise="realistic", method="gicp")
+        one = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
+        three = _find(cases, scene=scene, noise="realistic", init_rotation=3.0, method="point_to_plane", seed=1)
+        gicp = _find(cases, scene=scene, noise="realistic", method="gicp", seed=1)
         if one:
             r = one.results["rigcal"]
             add(f"{scene}, realistic: 0.05° / 6 mm relative, 0.05° gravity, 3 mm height",
@@ -379,6 +382,13 @@ def render_targets(cases: list[Case]) -> list[str]:
             if gicp:
                 ratio = max(err(gicp)[0] / r["rotation_deg"], err(gicp)[1] / r["translation_mm"])
                 add(f"{scene}: GICP within 1.5× of point-to-plane", f"{err(gicp)[0]:.3f}° / {err(gicp)[1]:.1f} mm: {ratio:.2f}×", ratio <= 1.5)
+    for c in cases:  # the same scene kind drawn again: the basin must not depend on the draw
+        truth = c.results.get("from_truth")
+        if c.group == "accuracy" and c.seed != 1 and truth and "translation_mm" in c.results.get("rigcal", {}):
+            rr, tt = err(c)
+            ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
+            add(f"{c.name}: within 1.2× of starting at the truth",
+                f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
     for c in cases:
         if c.real and "translation_mm" in c.results.get("rigcal", {}):
             rr, tt = err(c)
@@ -409,9 +419,11 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  *from truth* column), and the noise-free rows show the method itself reaching 0.001° / 0.1 mm.",
               *without_bias,
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
-              "  along-corridor offset is barely observed (rigcal warns which directions of which camera no edge sees and",
-              "  leaves them as they were); from the truth that direction starts right, from 1°/2.5 cm or 3°/10 cm it",
-              "  starts off by the initial error.",
+              "  along-corridor offset is barely observed, and cameras on opposite sides see opposite walls, so the offset",
+              "  across the corridor between the two sides can be unobserved altogether (seeds 2 and 4). rigcal warns which",
+              "  directions of which camera the edges do not tie to the reference and makes no correction along them;",
+              "  from the truth those directions start right, from 3°/10 cm they keep the initial error, which the",
+              "  reference camera's own 3° turns into up to a metre at the far end of a 12 m corridor.",
               "- **Real frames (1° / 40 mm)**: the data sets' own poses disagree with their depth by 1.1° / 2.1° (see",
               "  above); SUN3D's worst cameras share too little (fitness 0.149 against 0.15) with the reference to be refined",
               "  at all, and are reported and left unchanged.",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,8 +16,10 @@ from rigcal_icp.band import BandCloud
 from rigcal_icp.coarse import coarse_align
 from rigcal_icp.config import EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
+from rigcal_icp.edge import PairInputs, register_pair
 from rigcal_icp.fine import Level, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
+from rigcal_icp.overlap import Pair
 from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
 
 
@@ -294,6 +297,26 @@ def _box_room(step=0.04):
     flip = np.einsum("ij,ij->i", nrm, camera - pts) < 0
     nrm[flip] *= -1
     return pts, nrm, camera
+
+
+def test_later_round_judges_a_pair_only_on_what_it_sees():
+    """A floor-only pair (sees rx, rz, ty) after the pose graph shifted it 0.8 m sideways (a chain's unobserved
+    offset): that shift is not the pair's claim and must not get it rejected; the same shift in height must."""
+    floor = _plane_points([-2, 0, -2], [0, 0, 1], [1, 0, 0], 4, 4, 0.04)  # normal +y
+    config = IcpConfig()
+    voxels = [f * config.band.voxel_size for f in config.fine.levels]
+    sides = {}
+    for name, cam in (("a", [-1.0, 2.0, 0.0]), ("b", [1.0, 2.0, 0.0])):
+        cloud = _cloud(floor[0], floor[1], cam)
+        sides[name] = PairInputs(SimpleNamespace(center=np.array(cam)), [Level(cloud) for _ in voxels], None)
+    pair = Pair("a", "b", 1.0, 100)
+    for shift, accepted in (([0.8, 0.0, 0.0], True), ([0.0, 0.8, 0.0], False)):
+        applied = poses.make_pose(np.eye(3), shift)
+        out = register_pair(sides["a"], sides["b"], pair, config, start=np.eye(4), applied=applied)
+        assert sorted(out.observability.seen) == ["rx", "rz", "ty"]
+        assert out.accepted is accepted, out.reason
+        if not accepted:
+            assert out.reason.startswith("moved 800 mm")
 
 
 def test_fine_stage_recovers_a_small_motion_and_does_not_slide_on_a_floor():

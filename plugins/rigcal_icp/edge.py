@@ -166,8 +166,11 @@ def register_pair(
     if applied is None:
         reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
     else:
+        # The whole correction since the first round, as far as this pair sees it: what the pose
+        # graph moved along directions the pair cannot see (a chain's unobserved offset) is not its claim.
         first_center = poses.transform_points(poses.invert(applied), source.band.center[None])[0]
-        reason = judge(fine, obs, correction @ applied, first_center, target.band.center, config)
+        whole = project_about(correction @ applied, center, obs.projector)
+        reason = judge(fine, obs, whole, first_center, target.band.center, config)
 
     return PairOutcome(
         pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
@@ -216,7 +219,7 @@ def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_c
     if inliers < e.min_inliers:
         return f"too little overlap: {inliers} inlier matches (need {e.min_inliers})"
     if m.fitness < e.min_fitness:
-        return f"too little overlap: fitness {m.fitness:.2f} (need {e.min_fitness:.2f})"
+        return f"too little overlap: fitness {m.fitness:.3f} (need {e.min_fitness:.3f})"
     if obs.rank == 0:
         return "the overlap constrains no direction"
     rot_deg, disp_m = motion_of(correction, source_center)

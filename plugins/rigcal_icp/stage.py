@@ -276,8 +276,9 @@ class IcpStage:
                 ctx.flag(name, "icp_partially_observed")
                 ctx.warn(
                     STAGE,
-                    f"camera '{name}': no accepted edge observes {', '.join(weak)} (world axes); "
-                    "those directions were left as they were",
+                    f"camera '{name}': the accepted edges do not tie its {', '.join(weak)} (world axes) to the reference "
+                    f"'{ctx.rig.reference}'; the pose graph made no correction they do not observe, so these stay as "
+                    "uncertain as the initial calibration",
                     name,
                 )
         for name in result.unconnected:
