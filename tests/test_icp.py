@@ -128,6 +128,18 @@ def test_graph_leave_one_out_innovation_matches_solving_again_without_the_edge(s
     assert tested.rejected == [2] and max(v for k, v in enumerate(tested.innovation) if k != 2) < 1
 
 
+def test_graph_rejects_only_what_solving_again_confirms(monkeypatch):
+    """The linearised scores only rank the edges: when they flag edges that solving the graph again
+    without them clears (here: every edge flagged, the edges exact), nothing is rejected."""
+    import rigcal_icp.posegraph as pg
+
+    names, truth, initial, edges = _graph(seed=1)
+    monkeypatch.setattr(pg._Problem, "leave_one_out", lambda self, state: [5.0 - 0.1 * k for k in range(len(self.used))])
+    result = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0))
+    assert result.rejected == [] and max(result.innovation) < 1e-6
+    assert _max_error(result, truth)[0] < 1e-9
+
+
 def test_graph_pitch_roll_prior_weight():
     """Edges that say a camera is tilted by 0.2° are obeyed without the prior and resisted with it."""
     names, truth, initial, edges = _graph(seed=2, n=3)

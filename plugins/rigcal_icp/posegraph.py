@@ -447,9 +447,8 @@ def solve(
 
     With ``config.consistency_test`` every edge that closes a loop is checked
     against the poses the other edges predict (an innovation test at 99.9 %,
-    :meth:`_Problem.leave_one_out`);
-    the most inconsistent one is removed and the test repeated, so a bad edge
-    is cut out before it is averaged in. Then one robust (IRLS) solve.
+    :meth:`_Problem.leave_one_out`); the most inconsistent one is removed and
+    the test repeated, so a bad edge is cut out before it is averaged in. Then one robust (IRLS) solve.
     ``prior_scale`` (default 1 for every camera) scales the pitch/roll prior
     per camera, e.g. 0 for a camera the ground stage could not level. The
     priors refer to ``initial``; the iterations start from ``start`` (default
@@ -477,7 +476,7 @@ def solve(
             for k in group:
                 others = [edges[m] for m in active if m != k]
                 scores[k] = innovation_without(edges[k], others, initial, reference, quick, prior_scale, base.poses)
-            if max(scores[k] for k in group) > 1.0:
+            if any(scores[k] > 1.0 for k in group):
                 break
         worst = max(flagged, key=lambda k: scores[k])
         if not scores[worst] > 1.0:
