@@ -274,9 +274,10 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "",
         "**Reading the numbers.** The synthetic scenes carry a ZED-like stereo noise model whose smooth, static",
         "disparity bias (0.03–0.05 px at HD720, different per camera) bends every camera's view of the room a",
-        "little; pooling frames cannot remove it, and no rigid registration can either. It is what limits the",
-        "realistic-noise rows: compare each with its *from truth* column (rigcal started at the exact poses), which",
-        "is the error the data itself allows. The noise-free rows show the method without that limit.",
+        "little; pooling frames cannot remove it, and no rigid registration can either. It is the larger part of",
+        "what limits the realistic-noise rows (the *without the static bias* row shows the rest): compare each with",
+        "its *from truth* column (rigcal started at the exact poses), which is the error the data itself allows.",
+        "The noise-free rows show the method without either limit.",
         "",
         "## Accuracy and speed against the Open3D recipe",
         "",
@@ -412,7 +413,9 @@ def render_targets(cases: list[Case]) -> list[str]:
     if unbiased:
         r = unbiased.results["rigcal"]
         without_bias = [f"  The same furnished scene with the same noise but no static bias gives {r['rotation_deg']:.3f}° /",
-                        f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}° (the *realistic without the static bias* row)."]
+                        f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}°, height {r['height_mm']:.1f} mm (the *realistic without the static",
+                        "  bias* row): the bias accounts for the gravity and height errors and half the relative error; the rest",
+                        "  (started at the truth it is the same) comes from the other parts of the noise model."]
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
               "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
