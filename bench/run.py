@@ -74,6 +74,8 @@ def accuracy_cases(quick: bool) -> list[Case]:
             Case("corridor, realistic, 3°/10 cm", scene="corridor", init_rotation=3.0, init_translation=0.10),
             *(Case(f"corridor, realistic, 3°/10 cm, seed {seed}", scene="corridor", init_rotation=3.0, init_translation=0.10,
                    seed=seed, from_truth=True) for seed in (2, 3, 4)),
+            *(Case(f"{label}, realistic, 1°/2.5 cm, seed {seed}", scene=scene, seed=seed, from_truth=True)
+              for scene, label in (("furnished", "furnished"), ("bare", "bare room")) for seed in (2, 3)),
             Case("corridor, realistic, GICP", scene="corridor", method="gicp"),
             Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
         ]
@@ -416,6 +418,18 @@ def render_targets(cases: list[Case]) -> list[str]:
                         f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}°, height {r['height_mm']:.1f} mm (the *realistic without the static",
                         "  bias* row): the bias accounts for the gravity and height errors and half the relative error; the rest",
                         "  (started at the truth it is the same) comes from the other parts of the noise model."]
+    drawn = [c for c in cases if c.group == "accuracy" and c.noise == "realistic" and c.init_rotation == 1.0 and c.real is None
+             and c.scene in ("furnished", "bare") and c.method == "point_to_plane" and "translation_mm" in c.results.get("rigcal", {})
+             and c.results.get("from_truth")]
+    if len(drawn) > 2:
+        ours = [c.results["rigcal"] for c in drawn]
+        truths = [c.results["from_truth"] for c in drawn]
+        without_bias += [
+            f"  Each seed draws other bias fields: over {len(drawn)} furnished and bare-room draws rigcal lands at",
+            f"  {min(r['rotation_deg'] for r in ours):.3f}–{max(r['rotation_deg'] for r in ours):.3f}° / "
+            f"{min(r['translation_mm'] for r in ours):.1f}–{max(r['translation_mm'] for r in ours):.1f} mm, and started at the truth at "
+            f"{min(r['rotation_deg'] for r in truths):.3f}–{max(r['rotation_deg'] for r in truths):.3f}° / "
+            f"{min(r['translation_mm'] for r in truths):.1f}–{max(r['translation_mm'] for r in truths):.1f} mm."]
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
               "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
