@@ -4,6 +4,7 @@ one-line errors for bad files, and the real recordings of the shared real-data f
 from __future__ import annotations
 
 import struct
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -264,8 +265,28 @@ def test_unsynchronised_streams_warn(scene6, tmp_path):
 # --- knocks -------------------------------------------------------------------------------
 
 
-def test_knock_is_recorded_and_geometrically_consistent(tmp_path):
+def test_knocked_camera_is_rendered_from_its_new_pose(tmp_path):
     scene = generate(SynthConfig(scene="noise-free", cameras=2, width=160, height=90, frames=6, seed=4))
+    path = tmp_path / "knock.mcap"
+    meta = write_scene_mcap(scene, path, knock_camera="cam1", knock_at=0.5, knock_yaw_deg=1.0, knock_translation_m=0.02)
+    knock = meta["knock"]
+    assert knock["method"] == "rendered" and knock["first_frame"] == 3
+    after = np.array(knock["true_world_from_camera_after"])
+    seen = generate(scene.config, true_poses={"cam1": after}, only=["cam1"])
+    assert set(seen.raw_frames) == {"cam1"} and np.array_equal(seen.initial.world_from_camera["cam1"], scene.initial.world_from_camera["cam1"])
+    np.testing.assert_array_equal(seen.truth.world_from_camera["cam1"], after)
+    post = read_mcap(path, start=knock["time_s"])
+    np.testing.assert_array_equal(post.observations["cam1"].depth, np.where(np.isfinite(seen.true_depth["cam1"]), seen.true_depth["cam1"], np.nan).astype(np.float32))
+    pre = read_mcap(path, end=knock["time_s"] - 1e-4)
+    np.testing.assert_array_equal(pre.observations["cam1"].depth, pool_median(scene.raw_frames["cam1"]["depth_map"][:3]))
+    with pytest.raises(ValueError, match="unknown cameras"):
+        generate(scene.config, true_poses={"cam9": after})
+
+
+def test_knock_is_recorded_and_geometrically_consistent(tmp_path):
+    """A scene that cannot be generated again (no config): the knocked frames are re-projected."""
+    scene = generate(SynthConfig(scene="noise-free", cameras=2, width=160, height=90, frames=6, seed=4))
+    scene = replace(scene, config=None)
     path = tmp_path / "knock.mcap"
     meta = write_scene_mcap(scene, path, knock_camera="cam1", knock_at=0.5, knock_yaw_deg=1.0, knock_translation_m=0.02)
     knock = meta["knock"]

@@ -10,6 +10,7 @@ changing the noise level does not move the cameras.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal
@@ -86,8 +87,21 @@ def _timestamps(frames: int, rng: np.random.Generator) -> tuple[np.ndarray, floa
     return (START_NS + np.arange(frames) * FRAME_PERIOD_NS + offset_ns + jitter).astype(np.int64), offset_ns / 1e6
 
 
-def generate(config: SynthConfig | None = None, **overrides) -> SyntheticScene:
-    """Build the scene described by ``config`` (fields can be overridden by keyword)."""
+def generate(
+    config: SynthConfig | None = None,
+    *,
+    true_poses: dict[str, np.ndarray] | None = None,
+    only: Iterable[str] | None = None,
+    **overrides,
+) -> SyntheticScene:
+    """Build the scene described by ``config`` (fields can be overridden by keyword).
+
+    ``true_poses`` moves some cameras (``world_from_camera`` in the gravity
+    world, e.g. a camera after a knock): they are ray-cast from there, and
+    everything else is drawn as without it, the initial calibration and each
+    camera's noise and static bias included. ``only`` renders just these
+    cameras (the rigs keep every camera).
+    """
     base = config.model_dump() if config is not None else {}
     config = SynthConfig(**{**base, **overrides})
     spec = SCENES[config.scene]
@@ -102,7 +116,11 @@ def generate(config: SynthConfig | None = None, **overrides) -> SyntheticScene:
         name: Sensor(name, cameras.intrinsics(config.width, config.height, _rng(seed, 2, k)), model=MODEL, baseline_m=BASELINE_M)
         for k, name in enumerate(names)
     }
-    true_poses = {name: m.world_from_camera() for name, m in zip(names, mounts)}
+    mounted = {name: m.world_from_camera() for name, m in zip(names, mounts)}
+    unknown = (set(true_poses or {}) | set(only or ())) - set(names)
+    if unknown:
+        raise ValueError(f"unknown cameras {sorted(unknown)} (cameras: {', '.join(names)})")
+    true_poses = {**mounted, **{n: np.asarray(p, dtype=float) for n, p in (true_poses or {}).items()}}
     truth = Rig(sensors, true_poses, names[0])
 
     marker_from_world = cameras.marker_from_world(config.marker_tilt_deg, _rng(seed, 3))
@@ -110,7 +128,7 @@ def generate(config: SynthConfig | None = None, **overrides) -> SyntheticScene:
         name: cameras.perturbation(config.init_rotation_deg, config.init_translation_m, _rng(seed, 4, k))
         for k, name in enumerate(names)
     }
-    initial = Rig(sensors, {nm: marker_from_world @ true_poses[nm] @ perturb[nm] for nm in names}, names[0])
+    initial = Rig(sensors, {nm: marker_from_world @ mounted[nm] @ perturb[nm] for nm in names}, names[0])
 
     model = NOISE_MODELS.get(config.noise)
     geometry = BoxScene(boxes)
@@ -131,8 +149,9 @@ def generate(config: SynthConfig | None = None, **overrides) -> SyntheticScene:
         return hit, obs, {"depth_map": depth, "confidence_map": conf, "timestamp_ns": stamps}, bias, offset_ms
 
     # numpy, Embree and the sorts in pooling release the GIL: two cameras at a time use both cores.
-    with ThreadPoolExecutor(max_workers=min(2, n)) as pool:
-        results = dict(zip(names, pool.map(record, range(n), names)))
+    rendered = [(k, nm) for k, nm in enumerate(names) if only is None or nm in set(only)]
+    with ThreadPoolExecutor(max_workers=min(2, len(rendered))) as pool:
+        results = dict(zip([nm for _, nm in rendered], pool.map(record, *zip(*rendered))))
     observations = {nm: r[1] for nm, r in results.items()}
     raw = {nm: r[2] for nm, r in results.items()}
     offsets = {nm: r[4] for nm, r in results.items()}

@@ -17,9 +17,12 @@ The knock (``knock_camera``): from ``knock_at`` (fraction of the recording's sta
 span) on, the named camera has physically moved: it turned by ``knock_yaw_deg``
 about world +Y through its centre and slid ``knock_translation_m`` along its
 horizontal right axis (:func:`.knock.knock_pose`). Its depth frames from then on
-are taken from ``knocked_scene`` when given (a scene generated with that camera's
-true pose replaced by the knocked one: exact), otherwise re-projected from the
-unknocked frames (``method: "reprojection"``, :func:`.knock.reproject_depth`).
+are taken from ``knocked_scene`` when given (``method: "knocked_scene"``);
+otherwise the camera is ray-cast again from the knocked pose with the same noise
+and static bias (``method: "rendered"``, :func:`rigcal.synth.generate` with
+``true_poses``); a scene that cannot be generated again (no ``config``) has its
+frames re-projected from the unknocked ones (``method: "reprojection"``,
+:func:`.knock.reproject_depth`; new surfaces coming into view stay empty).
 ``tf_static`` keeps the pre-knock extrinsics. The returned metadata (also stored
 in the file as MCAP metadata ``rigcal.synthetic``) records the knock's time,
 camera, amount and true poses.
@@ -118,6 +121,13 @@ def write_scene_mcap(
         t_knock = t_first + int(round(knock_at * (t_last - t_first)))
         before = scene.truth.world_from_camera[knock_camera]
         after = knock_pose(before, knock_yaw_deg, knock_translation_m)
+        method = "knocked_scene" if knocked_scene is not None else "reprojection"
+        config = getattr(scene, "config", None)
+        if knocked_scene is None and config is not None:
+            from ...synth import generate  # the writer serves synthetic scenes; synth does not import it
+
+            knocked_scene = generate(config, true_poses={knock_camera: after}, only=[knock_camera])
+            method = "rendered"
         idx = np.nonzero(stamps[knock_camera] >= t_knock)[0]
         first = int(idx[0]) if idx.size else None
         knock = {
@@ -133,7 +143,7 @@ def write_scene_mcap(
             "translation_m": knock_translation_m,
             "true_world_from_camera_before": before.tolist(),
             "true_world_from_camera_after": after.tolist(),
-            "method": "knocked_scene" if knocked_scene is not None else "reprojection",
+            "method": method,
         }
 
     events: list[tuple[int, int, str, tuple]] = []  # (log_time, order, kind, args)
