@@ -35,7 +35,7 @@ from rigcal_ground.config import FloorChoiceConfig, PlaneSearchConfig
 from rigcal_ground.consensus import FloorCandidate, choose_floor
 from rigcal_ground.levelling import level, rotation_taking, yaw_pitch_roll_deg
 from rigcal_ground.normals import grid_normals
-from rigcal_ground.plane import PlaneFit, PlanePoints, refit_plane
+from rigcal_ground.plane import PlaneFit, PlanePoints, ransac_plane, refit_plane
 
 SMALL = dict(width=640, height=360, frames=3)
 KINDS = ["furnished", "bare", "corridor"]
@@ -94,6 +94,20 @@ def wall_only_depth(s, name: str, distance: float = 1.5) -> np.ndarray:
 
 
 # --- the stage as a plugin ------------------------------------------------------------
+
+
+def test_ransac_finds_the_plane_among_outliers_and_repeats_itself():
+    rng = np.random.default_rng(3)
+    floor = np.column_stack([rng.uniform(-2, 2, 3000), np.full(3000, 1.5), rng.uniform(1, 5, 3000)])  # y = 1.5 (down)
+    clutter = rng.uniform([-2, -1, 1], [2, 1.4, 5], size=(2000, 3))
+    points = rng.permutation(np.vstack([floor + rng.normal(0, 0.002, floor.shape), clutter]))
+    config = PlaneSearchConfig()
+    plane, inliers = ransac_plane(points, config, seed=7)
+    assert abs(abs(plane.normal[1]) - 1.0) < 1e-3 and plane.offset == pytest.approx(1.5, abs=0.01)
+    assert len(inliers) > 2900 and np.all(np.abs(plane.distance(points[inliers])) < config.ransac_distance_m)
+    again, same = ransac_plane(points, config, seed=7)
+    assert np.array_equal(again.normal, plane.normal) and again.offset == plane.offset and np.array_equal(same, inliers)
+    assert ransac_plane(points[:2], config, seed=7) is None
 
 
 def test_stage_is_registered_and_declared():

@@ -82,4 +82,4 @@ class GroundConfig(BaseModel):
     )
     planes: PlaneSearchConfig = Field(default_factory=PlaneSearchConfig, description="plane search per camera")
     floor: FloorChoiceConfig = Field(default_factory=FloorChoiceConfig, description="floor choice and consensus")
-    seed: int = Field(0, description="seed of the point subsets and of Open3D's RANSAC (results are reproducible)")
+    seed: int = Field(0, description="seed of the point subsets and of the RANSAC hypotheses (the same input gives the same result)")

@@ -1,4 +1,4 @@
-"""Planes a camera sees: Open3D RANSAC, then a noise-weighted robust refit of each.
+"""Planes a camera sees: RANSAC, then a noise-weighted robust refit of each.
 
 A plane is ``n·p + d = 0`` in the camera frame with ``|n| = 1`` and ``n``
 pointing toward the camera (``d > 0`` is the camera's distance to it).
@@ -22,11 +22,11 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-import open3d as o3d
 
 from .config import PlaneSearchConfig
 
 MIN_SCALE = 1e-4  # floor of the robust scale, in units of the modelled σ (noise-free depth)
+RANSAC_BATCH = 64  # hypotheses scored at once (a points × batch matrix)
 
 
 @dataclass(frozen=True)
@@ -74,20 +74,40 @@ class PlaneFit:
 
 
 def ransac_plane(points: np.ndarray, config: PlaneSearchConfig, seed: int) -> tuple[Plane, np.ndarray] | None:
-    """The plane with the most points within ``ransac_distance_m``, and its inlier indices."""
-    if len(points) < 3:
+    """The plane with the most points within ``ransac_distance_m``, and its inlier indices.
+
+    Plain RANSAC over ``ransac_iterations`` hypotheses from three random points,
+    with numpy's seeded generator: the same points and seed give the same plane.
+    (Open3D's ``segment_plane`` draws its hypotheses on several threads from one
+    shared generator, so even seeded it is not reproducible; a plane 1e-8 off
+    then turned the ICP stage's result in its fourth digit from run to run.)
+    """
+    n = len(points)
+    if n < 3:
         return None
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    o3d.utility.random.seed(seed)
-    model, inliers = cloud.segment_plane(config.ransac_distance_m, 3, config.ransac_iterations)
-    normal, offset = np.asarray(model[:3], dtype=float), float(model[3])
-    length = np.linalg.norm(normal)
-    if not np.isfinite(length) or length == 0 or abs(offset) / length < 1e-6:
-        return None  # degenerate, or a plane through the camera: not a surface it looks at
-    normal, offset = normal / length, offset / length
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n, size=(config.ransac_iterations, 3))
+    a, b, c = points[picks[:, 0]], points[picks[:, 1]], points[picks[:, 2]]
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-12
+    normals = np.where(ok[:, None], normals / np.where(ok, length, 1.0)[:, None], 0.0)
+    offsets = -np.einsum("ij,ij->i", normals, a)
+    counts = np.zeros(len(normals), dtype=np.int64)
+    for lo in range(0, len(normals), RANSAC_BATCH):
+        hi = lo + RANSAC_BATCH
+        counts[lo:hi] = np.count_nonzero(np.abs(points @ normals[lo:hi].T + offsets[lo:hi]) < config.ransac_distance_m, axis=0)
+    counts[~ok] = -1
+    best = int(np.argmax(counts))  # the first of equals: deterministic
+    if counts[best] < 3:
+        return None
+    normal, offset = normals[best], float(offsets[best])
+    if abs(offset) < 1e-6:
+        return None  # a plane through the camera: not a surface it looks at
     if offset < 0:
         normal, offset = -normal, -offset
-    return Plane(normal, offset), np.asarray(inliers, dtype=np.int64)
+    inliers = np.flatnonzero(np.abs(points @ normal + offset) < config.ransac_distance_m)
+    return Plane(normal, offset), inliers.astype(np.int64)
 
 
 def _normal_noise(points: np.ndarray, sigma: np.ndarray, offset: float) -> np.ndarray:
