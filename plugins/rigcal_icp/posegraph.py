@@ -62,6 +62,7 @@ from .correction import log_about
 
 UP = np.array([0.0, 1.0, 0.0])
 LENGTH_SCALE_M = 1.0  # metres per radian when comparing rotation and translation directions
+_AXES = np.eye(6)  # rows select components of a node update [r, t]
 ANCHOR_INFO = 1e12  # gauge mode: the reference's yaw and horizontal position, held at their initial values
 
 
@@ -239,23 +240,10 @@ class _Problem:
                     a[ca : ca + 6, cb : cb + 6] += ja.T @ info @ jb
         for n in self.free:
             c = self.col[n]
-            p_info = self.prior_info * self.prior_scale.get(n, 1.0)
-            if p_info > 0:
-                r, jac = tilt_residual(state[n], self.initial[n])
-                cost += p_info * float(r @ r)
-                g[c : c + 6] += p_info * jac.T @ r
-                a[c : c + 6, c : c + 6] += p_info * jac.T @ jac
-                dy = state[n][1, 3] - self.initial[n][1, 3]
-                h_info = self.height_info * p_info / self.prior_info
-                cost += h_info * dy * dy
-                g[c + 4] += h_info * dy
-                a[c + 4, c + 4] += h_info
-            if n == self.reference:
-                anchor = self._anchor(state[n])
-                cost += ANCHOR_INFO * float(anchor @ anchor)
-                for k, idx in enumerate((1, 3, 5)):
-                    g[c + idx] += ANCHOR_INFO * anchor[k]
-                    a[c + idx, c + idx] += ANCHOR_INFO
+            for info, r, jac in self._priors(n, state[n]):
+                cost += info * float(r @ r)
+                g[c : c + 6] += info * jac.T @ r
+                a[c : c + 6, c : c + 6] += info * jac.T @ jac
             # Fixed damping, not a cost term: it stops steps along directions no
             # edge observes (their gradient is exactly zero) without biasing the
             # solution along the observed ones, and bounds their covariance.
@@ -263,21 +251,26 @@ class _Problem:
         return a, g, cost
 
     def cost(self, state, weights) -> float:
-        """The cost alone (trial steps): no Jacobians."""
+        """The cost alone (trial steps): no edge Jacobians."""
         total = 0.0
         for e, w in zip(self.used, weights):
             r = edge_residual(e, state[e.source], state[e.target])
             total += w * float(r @ e.information @ r)
         for n in self.free:
-            p_info = self.prior_info * self.prior_scale.get(n, 1.0)
-            if p_info > 0:
-                r, _ = tilt_residual(state[n], self.initial[n])
-                dy = state[n][1, 3] - self.initial[n][1, 3]
-                total += p_info * float(r @ r) + self.height_info * p_info / self.prior_info * dy * dy
-            if n == self.reference:
-                anchor = self._anchor(state[n])
-                total += ANCHOR_INFO * float(anchor @ anchor)
+            total += sum(info * float(r @ r) for info, r, _ in self._priors(n, state[n]))
         return total
+
+    def _priors(self, name: str, pose: np.ndarray) -> list[tuple[float, np.ndarray, np.ndarray]]:
+        """(information, residual, Jacobian w.r.t. the node update) of each prior on one camera:
+        its pitch/roll and height (scaled per camera), and in gauge mode the reference's yaw and XZ."""
+        out = []
+        p_info = self.prior_info * self.prior_scale.get(name, 1.0)
+        if p_info > 0:
+            out.append((p_info, *tilt_residual(pose, self.initial[name])))
+            out.append((self.height_info * p_info / self.prior_info, np.array([pose[1, 3] - self.initial[name][1, 3]]), _AXES[[4]]))
+        if name == self.reference:
+            out.append((ANCHOR_INFO, self._anchor(pose), _AXES[[1, 3, 5]]))
+        return out
 
     def _anchor(self, pose: np.ndarray) -> np.ndarray:
         """The reference's yaw and horizontal position against its initial pose (gauge mode)."""
