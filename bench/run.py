@@ -354,6 +354,12 @@ def render_targets(cases: list[Case]) -> list[str]:
     def err(c: Case, key: str = "rigcal") -> tuple[float, float]:
         return c.results[key]["rotation_deg"], c.results[key]["translation_mm"]
 
+    def basin(label: str, case: Case, truth: dict) -> None:
+        rr, tt = err(case)
+        ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
+        add(f"{label} within 1.2× of starting at the truth",
+            f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
+
     free = [c for c in cases if c.group == "accuracy" and c.noise == "none" and "rigcal" in c.results and "failed" not in c.results["rigcal"]]
     if free:
         rot = max(c.results["rigcal"]["rotation_deg"] for c in free)
@@ -374,10 +380,7 @@ def render_targets(cases: list[Case]) -> list[str]:
             truth = one.results.get("from_truth")
             for label, case in (("1°/2.5 cm", one), ("3°/10 cm", three)):
                 if truth and case:  # same data: the scene's noise does not depend on the initial error
-                    rr, tt = err(case)
-                    ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
-                    add(f"{scene}: from {label} within 1.2× of starting at the truth",
-                        f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
+                    basin(f"{scene}: from {label}", case, truth)
             recipe = one.results.get("recipe")
             if recipe and "failed" not in recipe:
                 ratio = recipe["translation_mm"] / max(r["translation_mm"], 1e-3)
@@ -388,10 +391,7 @@ def render_targets(cases: list[Case]) -> list[str]:
     for c in cases:  # the same scene kind drawn again: the basin must not depend on the draw
         truth = c.results.get("from_truth")
         if c.group == "accuracy" and c.seed != 1 and truth and "translation_mm" in c.results.get("rigcal", {}):
-            rr, tt = err(c)
-            ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
-            add(f"{c.name}: within 1.2× of starting at the truth",
-                f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
+            basin(f"{c.name}:", c, truth)
     for c in cases:
         if c.real and "translation_mm" in c.results.get("rigcal", {}):
             rr, tt = err(c)
