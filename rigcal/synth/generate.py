@@ -117,7 +117,8 @@ def generate(
         for k, name in enumerate(names)
     }
     mounted = {name: m.world_from_camera() for name, m in zip(names, mounts)}
-    unknown = (set(true_poses or {}) | set(only or ())) - set(names)
+    only = None if only is None else set(only)
+    unknown = (set(true_poses or {}) | (only or set())) - set(names)
     if unknown:
         raise ValueError(f"unknown cameras {sorted(unknown)} (cameras: {', '.join(names)})")
     true_poses = {**mounted, **{n: np.asarray(p, dtype=float) for n, p in (true_poses or {}).items()}}
@@ -149,7 +150,7 @@ def generate(
         return hit, obs, {"depth_map": depth, "confidence_map": conf, "timestamp_ns": stamps}, bias, offset_ms
 
     # numpy, Embree and the sorts in pooling release the GIL: two cameras at a time use both cores.
-    rendered = [(k, nm) for k, nm in enumerate(names) if only is None or nm in set(only)]
+    rendered = [(k, nm) for k, nm in enumerate(names) if only is None or nm in only]
     with ThreadPoolExecutor(max_workers=min(2, len(rendered))) as pool:
         results = dict(zip([nm for _, nm in rendered], pool.map(record, *zip(*rendered))))
     observations = {nm: r[1] for nm, r in results.items()}
