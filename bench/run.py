@@ -119,6 +119,12 @@ def compute_seconds(calibration: Path) -> float | None:
     return json.loads(calibration.read_text()).get("timing", {}).get("compute_s")
 
 
+def ground_seconds(calibration: Path) -> float | None:
+    """The ground stage's own time in the calibration rigcal wrote (None for the recipe's file)."""
+    stages = json.loads(calibration.read_text()).get("stages", [])
+    return next((s.get("seconds") for s in stages if s.get("name") == "ground"), None)
+
+
 def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]:
     workdir.mkdir(parents=True, exist_ok=True)
     if case.real:
@@ -144,11 +150,17 @@ def timed(cmd: list[str], output: Path) -> dict:
         run = measured(cmd)
         if run["returncode"] != 0:
             return run
-        runs.append({**run, "compute_s": compute_seconds(output)})
+        runs.append({**run, "compute_s": compute_seconds(output), "ground_s": ground_seconds(output)})
+
+    def median(key: str) -> float | None:
+        values = [r[key] for r in runs]
+        return None if None in values else float(np.median(values))
+
     return {
         "returncode": 0,
-        "wall_s": float(np.median([r["wall_s"] for r in runs])),
-        "compute_s": None if None in [r["compute_s"] for r in runs] else float(np.median([r["compute_s"] for r in runs])),
+        "wall_s": median("wall_s"),
+        "compute_s": median("compute_s"),
+        "ground_s": median("ground_s"),
         "peak_mb": max(r["peak_mb"] for r in runs),
     }
 
@@ -162,7 +174,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         case.results["rigcal"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
         return
     case.results["rigcal"] = {**errors_of(calibration, files["truth"], files["depth"]), "wall_s": run["wall_s"],
-                              "compute_s": run["compute_s"], "peak_mb": run["peak_mb"]}
+                              "compute_s": run["compute_s"], "ground_s": run["ground_s"], "peak_mb": run["peak_mb"]}
     if case.from_truth:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
@@ -323,14 +335,15 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
                   "edges; the disagreement grows along each sequence (NYU f1–f2 0.58°, f1–f3 1.84°, f1–f4 2.28°), as drift in the",
                   "data sets' reconstructions would. The *from truth* column (rigcal started at the data sets' poses) is",
                   "therefore about the best any calibration that agrees with the depth can show against them."]
-    lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | compute (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|---|"]
+    lines += ["", "## Scaling (4 cameras unless stated; 2 raw frames each)", "", "| case | time (s) | compute (s) | ground stage (s) | peak MB | rot (°) | trans (mm) |", "|---|---|---|---|---|---|---|"]
     for c in cases:
         if c.group == "scaling":
             r = c.results.get("rigcal", {})
             if "failed" in r:
-                lines.append(f"| {c.name} | failed | | | | |")
+                lines.append(f"| {c.name} | failed | | | | | |")
             else:
-                lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
+                lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r.get('ground_s'), 2)} | {_f(r['peak_mb'], 0)} | "
+                             f"{_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
     lines += render_validation(validation or [])
     lines += render_targets(cases)
     return "\n".join(lines) + "\n"

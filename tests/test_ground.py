@@ -14,7 +14,6 @@ seconds, large enough to keep the point of each test.
 
 from __future__ import annotations
 
-import time
 from functools import lru_cache
 from pathlib import Path
 
@@ -308,14 +307,6 @@ def test_report_has_corrections_fits_and_a_summary():
     assert summary["max_tilt_correction_deg"] == pytest.approx(
         max(c["correction"]["tilt_deg"] for c in report.cameras.values()), abs=1e-4
     )
-
-
-def test_four_hd720_cameras_are_levelled_quickly():
-    s = scene("furnished", "realistic", width=1280, height=720, frames=1)
-    run(s.initial, s.observations)  # warm up imports and Open3D
-    started = time.perf_counter()
-    run(s.initial, s.observations)
-    assert time.perf_counter() - started < 1.5  # ~0.3 s on 2 slow cores; the bound is for a busy machine
 
 
 def floor_and_wall_depth(intr: Intrinsics, world_from_camera: np.ndarray, wall_z: float) -> np.ndarray:
