@@ -17,7 +17,7 @@ from rigcal_icp.coarse import coarse_align
 from rigcal_icp.config import EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.edge import PairInputs, register_pair
-from rigcal_icp.fine import Level, point_to_plane
+from rigcal_icp.fine import Level, plane_covariances, plane_to_plane, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
 from rigcal_icp.overlap import Pair
 from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
@@ -352,6 +352,51 @@ def test_fine_stage_recovers_a_small_motion_and_does_not_slide_on_a_floor():
     assert np.allclose(xi[[1, 3, 5]], 0.0, atol=1e-5)  # no yaw, no XZ: the floor cannot see them
 
 
+def test_plane_to_plane_gicp_recovers_a_motion_and_minimises_what_open3d_minimises():
+    import open3d as o3d
+
+    pts, nrm, camera = _box_room()
+    center = pts.mean(axis=0)
+    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
+    moved = poses.transform_points(poses.invert(truth), pts)
+    target = Level(_cloud(pts, nrm, camera))
+    config = FineConfig()
+    transform, _, converged = plane_to_plane(Level(_cloud(moved, nrm @ truth[:3, :3], camera)), target, np.eye(4), center, 0.1, config)
+    err = log_about(transform @ poses.invert(truth), center)
+    assert converged and np.degrees(np.linalg.norm(err[:3])) < 1e-4 and np.linalg.norm(err[3:]) < 1e-5
+
+    # With noise the optimum is no longer the truth: it must be Open3D's optimum of the same cost.
+    noisy = moved + np.random.default_rng(3).normal(0.0, 0.004, moved.shape)
+    source = Level(_cloud(noisy, nrm @ truth[:3, :3], camera))
+    ours, _, _ = plane_to_plane(source, target, np.eye(4), center, 0.1, config)
+    again, _, _ = plane_to_plane(source, target, np.eye(4), center, 0.1, config)
+    assert np.array_equal(ours, again)
+
+    def cloud(points, normals):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+        pc.covariances = o3d.utility.Matrix3dVector(plane_covariances(normals))
+        return pc
+
+    reg = o3d.pipelines.registration
+    theirs = reg.registration_generalized_icp(
+        cloud(noisy, nrm @ truth[:3, :3]), cloud(pts, nrm), 0.1, np.eye(4), reg.TransformationEstimationForGeneralizedICP(),
+        reg.ICPConvergenceCriteria(relative_fitness=1e-12, relative_rmse=1e-12, max_iteration=100),
+    ).transformation
+
+    def cost(transform):  # Σ dᵀ(Σ_q + RΣ_pRᵀ)⁻¹d over the nearest-neighbour matches within the gate
+        moved_noisy = poses.transform_points(transform, noisy)
+        idx, dist = target.index.nearest(moved_noisy)
+        near = dist < 0.1
+        r = transform[:3, :3]
+        m = plane_covariances(nrm)[idx[near]] + r @ plane_covariances(nrm @ truth[:3, :3])[near] @ r.T
+        d = moved_noisy[near] - pts[idx[near]]
+        return float(np.einsum("ni,nij,nj->", d, np.linalg.inv(m), d))
+
+    assert cost(ours) <= cost(np.asarray(theirs)) < cost(truth)  # measured: 165.6518 ≤ 165.6532 < 165.6635
+    diff = log_about(ours @ poses.invert(np.asarray(theirs)), center)
+    assert np.degrees(np.linalg.norm(diff[:3])) < 5e-3 and np.linalg.norm(diff[3:]) < 5e-5  # measured 0.0012° / 0.02 mm
+
+
 # --- whole stage on synthetic scenes -------------------------------------------------
 
 
@@ -521,13 +566,14 @@ def _worst_of(ctx, scene, exclude):
     return max(e.rotation_deg for n, e in errors.items() if n != exclude)
 
 
-def test_stage_is_deterministic(noise_free_small):
+@pytest.mark.parametrize("method", ["point_to_plane", "gicp"])
+def test_stage_is_deterministic(noise_free_small, method):
     """The same input gives the same poses to the last bit (no multi-threaded reductions in the registration)."""
     _, levelled = noise_free_small
     runs = []
     for _ in range(2):
         ctx = levelled()
-        IcpStage().run(ctx, IcpConfig())
+        IcpStage().run(ctx, IcpConfig.model_validate({"fine": {"method": method}}))
         runs.append(ctx.rig.world_from_camera)
     assert all(np.array_equal(runs[0][n], runs[1][n]) for n in runs[0])
 

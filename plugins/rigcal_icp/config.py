@@ -153,7 +153,8 @@ class FineConfig(_Strict):
     gicp_covariance: Literal["plane", "neighbours"] = Field(
         "plane",
         description="with method gicp, each point's covariance: 'plane' = a thin disc along its band normal (plane-to-plane "
-        "GICP on the planarity-filtered, snapped normals; Open3D), 'neighbours' = estimated from its 20 nearest points "
+        "GICP on the planarity-filtered, snapped normals, solved by rigcal: the same result in every run), 'neighbours' = "
+        "estimated from its 20 nearest points by small_gicp or Open3D "
         "(furnished room 0.43°/30 mm against 0.15°/14 mm with 'plane')",
     )
     gicp_backend: Literal["auto", "small_gicp", "open3d"] = Field(

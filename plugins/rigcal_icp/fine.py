@@ -20,8 +20,9 @@ By default the coarsest level is solved by GICP, which matches every point
 (corners, legs and box edges as well as planar patches) and so widens the
 basin where planar patches alone leave a direction weak (along a corridor);
 the finer levels are point-to-plane, whose residuals define the edge.
-``method = "gicp"`` runs GICP on every level (small_gicp when installed,
-Open3D otherwise) and keeps only the observable part of its result; its edge
+``method = "gicp"`` runs GICP on every level (plane-to-plane on the band
+normals by default, solved here; or small_gicp / Open3D on neighbourhood
+covariances) and keeps only the observable part of its result; its edge
 information is the point-to-plane Hessian at the GICP solution (GICP's own
 Hessian has the arbitrary scale of its regularised covariances).
 """
@@ -272,8 +273,8 @@ def gicp(
     converged = True
     for level, (src, tgt) in enumerate(zip(source, target)):
         gate = _gate(config, level)
-        if covariance == "plane":  # small_gicp cannot be given covariances
-            transform, its, ok = _open3d_gicp(src, tgt, transform, gate, config, planes=True)
+        if covariance == "plane":  # neither library sums its reductions in a fixed order with given covariances
+            transform, its, ok = plane_to_plane(src, tgt, transform, center, gate, config)
         elif _backend(config) == "small_gicp":
             transform, its, ok = _small_gicp(src, tgt, transform, gate, config)
         else:
@@ -319,17 +320,72 @@ def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, conf
 PLANE_THICKNESS = 1e-3  # GICP "plane" covariance: variance along the normal, relative to 1 within the plane
 
 
-def _open3d_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig, planes: bool = False):
+def plane_covariances(normals: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) thin discs along the normals: Segal et al.'s plane-to-plane covariances."""
+    return np.eye(3)[None] - (1.0 - PLANE_THICKNESS) * normals[:, :, None] * normals[:, None, :]
+
+
+def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarray, gate: float, config: FineConfig):
+    """Plane-to-plane GICP (Segal et al. 2009) by Gauss-Newton; the same result in every run.
+
+    Each nearest-neighbour match ``d = C(p) − q`` within the gate costs
+    ``dᵀ (Σ_q + R Σ_p Rᵀ)⁻¹ d``, every point's covariance a thin disc along
+    its band normal (:func:`plane_covariances`). Open3D's
+    ``registration_generalized_icp`` minimises the same cost but sums its
+    reductions on several threads in no fixed order, so the same file gave
+    0.1485° / 13.57 mm, 0.1553° / 14.12 mm and 0.1563° / 14.02 mm in three
+    runs; here every sum is numpy's, fixed by the data. Steps are taken about
+    ``center``, like the point-to-plane ones.
+    """
+    transform = np.array(initial, dtype=float)
+    source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
+    tol_r = np.radians(config.tolerance_deg)
+    for it in range(1, config.max_iterations + 1):
+        moved = poses.transform_points(transform, src.cloud.points)
+        idx, dist = tgt.index.nearest(moved)
+        near = np.flatnonzero(dist < gate)
+        if len(near) < 6:
+            return transform, it, False
+        rotation = transform[:3, :3]
+        info = _inverse_symmetric(target_cov[idx[near]] + rotation @ source_cov[near] @ rotation.T)
+        d = moved[near] - tgt.cloud.points[idx[near]]
+        jac = np.zeros((len(near), 3, 6))
+        jac[:, :, :3] = -_skew(moved[near] - center)  # C(p) moves by ω × (p − c) = −[p − c]ₓ ω
+        jac[:, :, 3:] = np.eye(3)
+        stacked = jac.reshape(-1, 6)
+        info_jac = (info @ jac).reshape(-1, 6)  # Σ JᵀWJ and Σ JᵀWd as single matrix products
+        step = -np.linalg.solve(stacked.T @ info_jac, info_jac.T @ d.reshape(-1))
+        transform = exp_about(step, center) @ transform
+        if np.linalg.norm(step[:3]) < tol_r and np.linalg.norm(step[3:]) < config.tolerance_m:
+            return transform, it, True
+    return transform, config.max_iterations, False
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices ``[v]ₓ`` of the rows of ``v``."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def _inverse_symmetric(m: np.ndarray) -> np.ndarray:
+    """Inverses of (N, 3, 3) symmetric matrices by their cofactors (10× faster than ``np.linalg.inv`` on small stacks)."""
+    a, b, c, d, e, f = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2], m[:, 1, 1], m[:, 1, 2], m[:, 2, 2]
+    ca, cb, cc = d * f - e * e, c * e - b * f, b * e - c * d
+    cd, ce, cf = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * ca + b * cb + c * cc
+    out = np.stack([ca, cb, cc, cb, cd, ce, cc, ce, cf], axis=1) / det[:, None]
+    return out.reshape(-1, 3, 3)
+
+
+def _open3d_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, config: FineConfig):
     import open3d as o3d
 
     reg = o3d.pipelines.registration
 
     def cloud(level: Level):
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(level.cloud.points))
-        if planes:  # Segal et al.'s plane-to-plane: a thin disc along the band normal
-            n = level.cloud.normals
-            pc.covariances = o3d.utility.Matrix3dVector(np.eye(3)[None] - (1.0 - PLANE_THICKNESS) * n[:, :, None] * n[:, None, :])
-        return pc
+        return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(level.cloud.points))
 
     s, t = cloud(src), cloud(tgt)
     result = reg.registration_generalized_icp(
