@@ -324,7 +324,7 @@ def test_later_round_judges_a_pair_only_on_what_it_sees():
     pair = Pair("a", "b", 1.0, 100)
     for shift, accepted in (([0.8, 0.0, 0.0], True), ([0.0, 0.8, 0.0], False)):
         applied = poses.make_pose(np.eye(3), shift)
-        out = register_pair(sides["a"], sides["b"], pair, config, start=np.eye(4), applied=applied)
+        out = register_pair(sides["a"], sides["b"], pair, config, applied=applied)
         assert sorted(out.observability.seen) == ["rx", "rz", "ty"]
         assert out.accepted is accepted, out.reason
         if not accepted:

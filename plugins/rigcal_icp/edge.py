@@ -118,16 +118,15 @@ def register_pair(
     target: PairInputs,
     pair: Pair,
     config: IcpConfig,
-    start: np.ndarray | None = None,
     applied: np.ndarray | None = None,
 ) -> PairOutcome:
     """Align ``source`` onto ``target`` and judge the result.
 
-    With ``start`` (a correction the pose graph already found) the coarse
-    stage is skipped and the fine stage starts there; what the pair cannot
-    see is then kept as ``start`` has it. ``applied`` is the correction
-    earlier rounds already made to the pair (source band relative to the
-    target's, in the bands' frame): the pair is judged on the whole of it.
+    The coarse stage runs when both inputs carry its data (the first round);
+    the fine stage starts from its result or where the bands are, and what the
+    pair cannot see does not move. ``applied`` is the correction earlier
+    rounds already made to the pair (source band relative to the target's, in
+    the bands' frame): the pair is judged on the whole of it.
     """
     started = time.perf_counter()
     max_rot, max_disp = motion_bound(config, source.band.center, target.band.center)
@@ -136,9 +135,9 @@ def register_pair(
         rot, disp = motion_of(transform, source.band.center)
         return rot <= max_rot and disp <= max_disp
 
-    initial = np.eye(4) if start is None else start
+    initial = np.eye(4)
     coarse = None
-    if config.coarse.enabled and start is None:
+    if config.coarse.enabled and source.coarse is not None and target.coarse is not None:
         coarse = coarse_align(source.coarse, target.coarse, config.coarse, plausible=plausible)
     if coarse is not None and not _moves_beyond(source.levels[0], coarse.transformation, config.fine.max_correspondence[0]):
         initial = coarse.transformation  # both starts lie in the fine stage's basin: one refinement will do
@@ -161,8 +160,7 @@ def register_pair(
     m = fine.matches
     shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
     info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
-    kept = np.eye(4) if start is None else start  # what the pair cannot see stays as this has it
-    correction = project_about(fine.transformation @ poses.invert(kept), center, obs.projector) @ kept
+    correction = project_about(fine.transformation, center, obs.projector)  # what the pair cannot see does not move
     if applied is None:
         reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
     else:

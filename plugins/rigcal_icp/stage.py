@@ -168,7 +168,7 @@ class IcpStage:
                 continue
             ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
             if previous:
-                outcomes.append(register_pair(inputs[s], inputs[t], pair, config, start=np.eye(4), applied=applied[k - 1]))
+                outcomes.append(register_pair(inputs[s], inputs[t], pair, config, applied=applied[k - 1]))
             else:
                 outcomes.append(register_pair(inputs[s], inputs[t], pair, config))
         return outcomes
