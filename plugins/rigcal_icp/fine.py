@@ -273,7 +273,7 @@ def gicp(
     converged = True
     for level, (src, tgt) in enumerate(zip(source, target)):
         gate = _gate(config, level)
-        if covariance == "plane":  # neither library sums its reductions in a fixed order with given covariances
+        if covariance == "plane":  # small_gicp takes no covariances; Open3D does, but its sums vary run to run
             transform, its, ok = plane_to_plane(src, tgt, transform, center, gate, config)
         elif _backend(config) == "small_gicp":
             transform, its, ok = _small_gicp(src, tgt, transform, gate, config)
