@@ -12,9 +12,9 @@ from rigcal import evaluate, poses
 from rigcal.rig import Dataset
 from rigcal.stages import StageContext, available_stages
 from rigcal_icp import IcpConfig, IcpStage
-from rigcal_icp.band import BandCloud
+from rigcal_icp.band import BandCloud, BandPoints, build_cloud
 from rigcal_icp.coarse import coarse_align
-from rigcal_icp.config import EdgeConfig, FineConfig, GraphConfig
+from rigcal_icp.config import BandConfig, EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.edge import PairInputs, register_pair
 from rigcal_icp.fine import Level, plane_covariances, plane_to_plane, point_to_plane
@@ -286,6 +286,27 @@ def test_edge_information_is_zero_along_unseen_directions_and_projection_keeps_t
     kept = log_about(project_about(motion, center, obs.projector), center)
     assert np.allclose(kept[[1, 3, 5]], 0.0, atol=1e-12)
     assert np.allclose(kept[[0, 2, 4]], log_about(motion, center)[[0, 2, 4]], atol=1e-9)
+
+
+def test_wall_bottom_normals_are_not_tilted_by_the_floor_beside_them():
+    """A wall meeting the floor, seen 5 m away with 1 cm of depth noise along the rays: the wall's bottom
+    8 cm keep normals within a few degrees of horizontal. Before, floor points inside their 10 cm
+    neighbourhood tilted them by 20° (median) and up to 60°, and the noise allowance of the
+    planarity test let them through."""
+    rng = np.random.default_rng(0)
+    a, b = np.meshgrid(np.arange(0, 3, 0.02), np.arange(-1.5, 1.5, 0.02))
+    floor = np.c_[a.ravel(), np.zeros(a.size), b.ravel()]
+    h, c = np.meshgrid(np.arange(0, 0.30, 0.02), np.arange(-1.5, 1.5, 0.02))
+    wall = np.c_[np.full(h.size, 3.0), h.ravel(), c.ravel()]  # the wall x = 3, normal −x towards the camera
+    center = np.array([-2.0, 1.5, 0.0])
+    pts = np.vstack([floor, wall])
+    ray = (pts - center) / np.linalg.norm(pts - center, axis=1, keepdims=True)
+    noisy = pts + ray * rng.normal(0.0, 0.01, len(pts))[:, None]
+    cloud = build_cloud(BandPoints(noisy, np.full(len(pts), 0.01), np.linalg.norm(pts - center, axis=1), center, 84.0), 0.04, BandConfig())
+    bottom = ~cloud.is_floor & (cloud.points[:, 1] < 0.08) & (cloud.points[:, 0] > 2.9)
+    tilt = np.degrees(np.arccos(np.clip(-cloud.normals[bottom, 0], -1.0, 1.0)))
+    assert bottom.sum() > 250  # measured 346
+    assert np.median(tilt) < 3.0 and np.percentile(tilt, 90) < 6.0  # measured 1.2° and 2.8°
 
 
 def _cloud(points, normals, center, voxel=0.04):

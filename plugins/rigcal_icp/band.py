@@ -16,9 +16,11 @@ ones among them can fix yaw and horizontal position.
 
 Per voxel the band keeps the mean point and the mean depth noise σ of the
 pixels in it. Normals and planarity come from the covariance of a hybrid
-radius / k-NN neighbourhood; a point whose neighbourhood is not planar (an
-edge, a corner, a thin leg seen as a line) is dropped, since its mixed normal
-would corrupt the point-to-plane residuals. Floor points are then thinned on a
+radius / k-NN neighbourhood; the points that are not floor then take theirs
+again from each other only, so the floor beside a wall bottom does not tilt
+it. A point whose neighbourhood is not planar (an edge, a corner, a thin leg
+seen as a line) is dropped, since its mixed normal would corrupt the
+point-to-plane residuals. Floor points are then thinned on a
 coarser grid and the survivors carry the weight of the points they replace:
 the floor's information is unchanged, but the few hundred vertical points are
 no longer outnumbered a hundred to one when the correspondence search, the
@@ -256,12 +258,19 @@ def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_no
     if not with_normals or n == 0:
         normals = np.zeros((n, 3))
         return BandCloud(points, normals, sigma, bias, np.ones(n), np.zeros(n, dtype=bool), band.center, voxel_size)
-    normals, eigval = local_geometry(points, max(config.normal_radius, 2.0 * voxel_size), config.normal_max_nn)
+    radius = max(config.normal_radius, 2.0 * voxel_size)
+    normals, eigval = local_geometry(points, radius, config.normal_max_nn)
+    is_floor = np.abs(normals[:, 1]) >= np.cos(np.radians(config.floor_normal_deg))
+    # The rest (wall bottoms, baseboards, legs, box sides) take their normals and planarity from
+    # each other only: floor points within the radius of a wall bottom tilt its normal (12-16° in
+    # the bottom 8 cm of a ZED wall at 5 m), and that tilt turns a pair by 0.05-0.2°.
+    rest = ~is_floor
+    if rest.sum() >= 3:
+        normals[rest], eigval[rest] = local_geometry(points[rest], radius, config.normal_max_nn)
     # Orient towards the camera: a surface is seen from its front.
     flip = np.einsum("ij,ij->i", normals, band.center - points) < 0
     normals[flip] *= -1.0
     planar = planar_mask(eigval, depth, normals, config, band.exact)
-    is_floor = np.abs(normals[:, 1]) >= np.cos(np.radians(config.floor_normal_deg))
     snap_normals(normals, config.snap_normals_deg)
     cloud = BandCloud(points, normals, sigma, bias, np.ones(n), is_floor, band.center, voxel_size)
     cloud = cloud.subset(planar)
