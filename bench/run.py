@@ -195,7 +195,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
             case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
 
 
-def machine() -> str:
+def machine(started_index: float | None = None) -> str:
     cpu = "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -209,7 +209,23 @@ def machine() -> str:
     import pycolmap
 
     return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}")
+            f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}; "
+            f"speed index {'' if started_index is None else f'{started_index:.2f} s at the start, '}{speed_index():.2f} s at the end")
+
+
+def speed_index() -> float:
+    """Seconds for a fixed single-core Python workload (best of 3): the same VM type is not equally fast every day.
+
+    Times from runs on different days compare only after dividing by it.
+    """
+    import time
+
+    best = float("inf")
+    for _ in range(3):
+        began = time.perf_counter()
+        sum(i * i for i in range(10**7))
+        best = min(best, time.perf_counter() - began)
+    return best
 
 
 def _f(value, digits=3):
@@ -265,7 +281,7 @@ def render_validation(rows: list[dict]) -> list[str]:
     return lines
 
 
-def render(cases: list[Case], quick: bool, validation: list[dict] | None = None) -> str:
+def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None) -> str:
     import datetime
 
     lines = [
@@ -273,7 +289,10 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None)
         "",
         f"Measured by `make bench` ({'quick' if quick else 'full'} run) on {datetime.date.today().isoformat()}.",
         "",
-        f"**Machine:** {machine()}.",
+        f"**Machine:** {machine(started_index)}.",
+        "",
+        "The *speed index* is the best of 3 runs of a fixed single-core Python loop on the machine that day: the",
+        "same virtual machine type is not equally fast every day, so times from different runs compare only relative to it.",
         "",
         f"Every *time* is the median of {REPEATS} runs of the wall time of a whole process (`rigcal refine … --stage icp` from the command line, or the",
         "recipe script), interpreter start, imports, file reading and writing the outputs included; memory is that",
@@ -480,11 +499,12 @@ def main() -> int:
             case.results = {k: v for k, v in c.items() if k not in ("name", "group")}
             cases.append(case)
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(render(cases, False, saved["validation"]))
+        args.out.write_text(render(cases, False, saved["validation"], saved.get("speed_index")))
         (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
         print(f"wrote {args.out}")
         return 0
 
+    started_index = speed_index()
     cases = accuracy_cases(args.quick)
     if args.realdata.is_dir():
         cases += real_cases()
@@ -500,9 +520,10 @@ def main() -> int:
 
     sweep = validation.run(1 if args.quick else 3)
     args.work.mkdir(parents=True, exist_ok=True)
-    (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep}, indent=2))
+    (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep,
+                                                      "speed_index": started_index}, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(cases, args.quick, sweep))
+    args.out.write_text(render(cases, args.quick, sweep, started_index))
     (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {args.out}")
     return 0
