@@ -352,6 +352,22 @@ def test_later_round_judges_a_pair_only_on_what_it_sees():
             assert out.reason.startswith("moved 800 mm")
 
 
+def test_later_round_keeps_a_pair_rejected_for_an_implausible_motion(monkeypatch):
+    """Registered again near where it started, such a pair finds another optimum of the same data (SUN3D:
+    8.6° in round 1, 5.65° in round 2, accepted and turning the camera by 4°): it stays rejected."""
+    import rigcal_icp.stage as stage_module
+
+    calls = []
+    monkeypatch.setattr(stage_module, "register_pair", lambda *a, **k: calls.append(a) or SimpleNamespace(implausible=False))
+    ctx = SimpleNamespace(progress=lambda message: None)
+    pairs = [Pair("a", "b", 1.0, 100), Pair("b", "c", 1.0, 100)]
+    moved_far = SimpleNamespace(implausible=True, reason="moved 8.61° (more than 9.00° …)")
+    overlap = SimpleNamespace(implausible=False, reason="too little overlap: fitness 0.149 (need 0.150)")
+    inputs = {name: None for name in "abc"}
+    out = IcpStage._register(ctx, inputs, pairs, IcpConfig(), [moved_far, overlap], set(), [np.eye(4), np.eye(4)])
+    assert out[0] is moved_far and len(calls) == 1  # the pair rejected for its overlap is measured again
+
+
 def test_fine_stage_recovers_a_small_motion_and_does_not_slide_on_a_floor():
     pts, nrm, camera = _box_room()
     target = Level(_cloud(pts, nrm, camera))

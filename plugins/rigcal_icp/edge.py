@@ -26,6 +26,9 @@ from .overlap import Pair
 from .posegraph import Edge
 
 
+MOVED = "moved"  # how a rejection for an implausibly large correction begins
+
+
 @dataclass
 class PairInputs:
     """A camera prepared once for all of its pairs."""
@@ -48,6 +51,11 @@ class PairOutcome:
     fine: FineResult
     source_center: np.ndarray
     seconds: float
+
+    @property
+    def implausible(self) -> bool:
+        """Rejected because it moved further than the initial calibration can be wrong by."""
+        return self.reason is not None and self.reason.startswith(MOVED)
 
     def edge(self, world_from_source: np.ndarray, world_from_target: np.ndarray) -> Edge:
         """The pose-graph edge: measured ``target_from_source`` with this pair's information."""
@@ -223,7 +231,7 @@ def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_c
     rot_deg, disp_m = motion_of(correction, source_center)
     max_rot, max_disp = motion_bound(config, source_center, target_center)
     if rot_deg > max_rot:
-        return f"moved {rot_deg:.2f}° (more than {max_rot:.2f}° the initial calibration can be wrong by)"
+        return f"{MOVED} {rot_deg:.2f}° (more than {max_rot:.2f}° the initial calibration can be wrong by)"
     if disp_m > max_disp:
-        return f"moved {1000 * disp_m:.0f} mm (more than {1000 * max_disp:.0f} mm the initial calibration can be wrong by)"
+        return f"{MOVED} {1000 * disp_m:.0f} mm (more than {1000 * max_disp:.0f} mm the initial calibration can be wrong by)"
     return None

@@ -159,11 +159,19 @@ class IcpStage:
         A pair neither of whose cameras moved since ``previous`` keeps its
         outcome; a later round judges a pair's plausibility on the whole
         correction since the ground stage (``applied`` plus its own).
+
+        A pair ``previous`` rejected for moving implausibly far keeps that
+        outcome too: its data prefer an alignment the initial calibration
+        rules out, and the fine stage started again nearby only finds another
+        optimum of the same data. SUN3D's f000002 ↔ f000116 moved 8.6° / 811 mm
+        in round 1; registered again it moved 5.65° / 151 mm, within the
+        bound, and as f000116's only tie to the reference it turned that
+        camera by 4° (1.9° → 4.3° worst error).
         """
         outcomes = []
         for k, pair in enumerate(pairs, 1):
             s, t = pair.source, pair.target
-            if previous and s in unmoved and t in unmoved:
+            if previous and ((s in unmoved and t in unmoved) or previous[k - 1].implausible):
                 outcomes.append(previous[k - 1])
                 continue
             ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
