@@ -335,15 +335,22 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     reductions on several threads in no fixed order, so the same file gave
     0.1485° / 13.57 mm, 0.1553° / 14.12 mm and 0.1563° / 14.02 mm in three
     runs; here every sum is numpy's, fixed by the data. Steps are taken about
-    ``center``, like the point-to-plane ones.
+    ``center``, and matches must join surfaces facing the same way, like the
+    point-to-plane ones: without that check the wall bottoms, whose normals
+    the band no longer lets the floor tilt, were pulled onto the floor beside
+    them (furnished 0.169° / 17.3 mm against 0.123° / 14.9 mm with it).
     """
     transform = np.array(initial, dtype=float)
     source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
     tol_r = np.radians(config.tolerance_deg)
+    min_cos = np.cos(np.radians(config.max_normal_angle_deg))
     for it in range(1, config.max_iterations + 1):
         moved = poses.transform_points(transform, src.cloud.points)
         idx, dist = tgt.index.nearest(moved)
-        near = np.flatnonzero(dist < gate)
+        # As in point-to-plane: a match joins the same side of the same kind of surface, so a wall
+        # bottom is not pulled onto the floor beside it.
+        turned = src.cloud.normals @ transform[:3, :3].T
+        near = np.flatnonzero((dist < gate) & (np.einsum("ij,ij->i", turned, tgt.cloud.normals[idx]) >= min_cos))
         if len(near) < 6:
             return transform, it, False
         rotation = transform[:3, :3]
