@@ -444,12 +444,14 @@ def render_targets(cases: list[Case]) -> list[str]:
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
     unbiased = _find(cases, scene="furnished", noise="unbiased", init_rotation=1.0)
     without_bias = []
-    if unbiased:
-        r = unbiased.results["rigcal"]
+    realistic = _find(cases, scene="furnished", noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
+    if unbiased and realistic:
+        r, full = unbiased.results["rigcal"], realistic.results["rigcal"]
+        share = 1.0 - r["translation_mm"] / full["translation_mm"]
         without_bias = [f"  The same furnished scene with the same noise but no static bias gives {r['rotation_deg']:.3f}° /",
                         f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}°, height {r['height_mm']:.1f} mm (the *realistic without the static",
-                        "  bias* row): the bias accounts for the gravity and height errors and half the relative error; the rest",
-                        "  (started at the truth it is the same) comes from the other parts of the noise model."]
+                        f"  bias* row): the bias accounts for the gravity and height errors and {share:.0%} of the relative translation",
+                        "  error; the rest comes from the other parts of the noise model."]
     drawn = [c for c in cases if c.group == "accuracy" and c.noise == "realistic" and c.init_rotation == 1.0 and c.real is None
              and c.scene in ("furnished", "bare") and c.method == "point_to_plane" and "translation_mm" in c.results.get("rigcal", {})
              and c.results.get("from_truth")]
@@ -465,8 +467,14 @@ def render_targets(cases: list[Case]) -> list[str]:
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
               "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
-              "  *from truth* column), and the noise-free rows show the method itself reaching 0.001° / 0.1 mm.",
+              "  *from truth* column), and the noise-free rows show the method itself reaching"
+              f" {max(c.results['rigcal']['rotation_deg'] for c in free):.3f}° / {max(c.results['rigcal']['translation_mm'] for c in free):.1f} mm."
+              if free else "  *from truth* column).",
               *without_bias,
+              "- **Basin (1.2×) on the 1°/2.5 cm bare room and the corridor's seed 3**: started at the truth and from the",
+              "  initial guess, the result differs by a few millimetres, in either direction from one scene to the next.",
+              "  Where the cameras are decides which world voxels their band points fall into: shifting the voxel grid by",
+              "  up to 2.7 cm moved the white-noise-only furnished result between 1.3 and 2.9 mm.",
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
               "  along-corridor offset is barely observed, and cameras on opposite sides see opposite walls, so the offset",
               "  across the corridor between the two sides can be unobserved altogether (seeds 2 and 4). rigcal warns which",
@@ -474,11 +482,13 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  from the truth those directions start right, from 3°/10 cm they keep the initial error, which the",
               "  reference camera's own 3° turns into up to a metre at the far end of a 12 m corridor.",
               "- **Real frames (1° / 40 mm)**: the data sets' own poses disagree with their depth by 1.1° / 2.1° (see",
-              "  above); SUN3D's worst cameras share too little (fitness 0.149 against 0.15) with the reference to be refined",
-              "  at all, and are reported and left unchanged.",
+              "  above); SUN3D's frames 116 and 422 overlap the first three too little (fitness below 0.15) to be tied to",
+              "  the reference, and are reported and left as the ground stage put them.",
               "- **8× faster than the recipe**: a whole process spends about 1 s outside the computation (Open3D's import",
               "  alone 0.4–0.6 s, the report 0.3 s); rigcal's own computation is two registration rounds (the second",
-              "  measures every pair again where the first pose graph put it), which buys the basin rows above."]
+              "  measures every pair again where the first pose graph put it), which buys the basin rows above.",
+              "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
+              "  only relative to it."]
     return lines
 
 
