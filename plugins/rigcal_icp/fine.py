@@ -140,6 +140,17 @@ def default_kernel_scale(config: FineConfig) -> float:
     return 1.345 if config.kernel == "huber" else 4.685
 
 
+def facing_alike(source_normals: np.ndarray, transform: np.ndarray, target_normals: np.ndarray, config: FineConfig) -> np.ndarray:
+    """Which matches join the same side of the same kind of surface (normals within ``max_normal_angle_deg``).
+
+    A floor point next to a wall bottom must not be pulled onto the wall, nor
+    the front of a 5 cm table leg onto its back: normals face their own camera,
+    so a surface both cameras see from the same side has agreeing normals.
+    """
+    turned = source_normals @ transform[:3, :3].T
+    return np.einsum("ij,ij->i", turned, target_normals) >= np.cos(np.radians(config.max_normal_angle_deg))
+
+
 def match(
     source: BandCloud,
     target: Level,
@@ -153,13 +164,7 @@ def match(
     moved = poses.transform_points(transform, source.points)
     idx, dist = target.index.nearest(moved)
     tc = target.cloud
-    # A match must join the same side of the same kind of surface: a floor point
-    # next to a wall bottom must not be pulled onto the wall, nor the front of a
-    # 5 cm table leg onto its back (normals face their own camera, so a surface
-    # both cameras see from the same side has agreeing normals).
-    turned = source.normals @ transform[:3, :3].T
-    compatible = np.einsum("ij,ij->i", turned, tc.normals[idx]) >= np.cos(np.radians(config.max_normal_angle_deg))
-    src = np.flatnonzero((dist < gate) & compatible)
+    src = np.flatnonzero((dist < gate) & facing_alike(source.normals, transform, tc.normals[idx], config))
     tgt = idx[src]
     normals = tc.normals[tgt]
     p = moved[src]
@@ -343,14 +348,10 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     transform = np.array(initial, dtype=float)
     source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
     tol_r = np.radians(config.tolerance_deg)
-    min_cos = np.cos(np.radians(config.max_normal_angle_deg))
     for it in range(1, config.max_iterations + 1):
         moved = poses.transform_points(transform, src.cloud.points)
         idx, dist = tgt.index.nearest(moved)
-        # As in point-to-plane: a match joins the same side of the same kind of surface, so a wall
-        # bottom is not pulled onto the floor beside it.
-        turned = src.cloud.normals @ transform[:3, :3].T
-        near = np.flatnonzero((dist < gate) & (np.einsum("ij,ij->i", turned, tgt.cloud.normals[idx]) >= min_cos))
+        near = np.flatnonzero((dist < gate) & facing_alike(src.cloud.normals, transform, tgt.cloud.normals[idx], config))
         if len(near) < 6:
             return transform, it, False
         rotation = transform[:3, :3]
