@@ -195,7 +195,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
             case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
 
 
-def machine(started_index: float | None = None) -> str:
+def machine(started_index: float | None = None, ended_index: float | None = None) -> str:
     cpu = "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -210,7 +210,7 @@ def machine(started_index: float | None = None) -> str:
 
     return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} {platform.release()}, "
             f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}; "
-            f"speed index {'' if started_index is None else f'{started_index:.2f} s at the start, '}{speed_index():.2f} s at the end")
+            f"speed index {'' if started_index is None else f'{started_index:.2f} s at the start, '}{speed_index() if ended_index is None else ended_index:.2f} s at the end")
 
 
 def speed_index() -> float:
@@ -281,7 +281,8 @@ def render_validation(rows: list[dict]) -> list[str]:
     return lines
 
 
-def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None) -> str:
+def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None,
+           reran: list[str] | None = None, ended_index: float | None = None) -> str:
     import datetime
 
     lines = [
@@ -289,8 +290,10 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
         "",
         f"Measured by `make bench` ({'quick' if quick else 'full'} run) on {datetime.date.today().isoformat()}.",
         "",
-        f"**Machine:** {machine(started_index)}.",
+        f"**Machine:** {machine(started_index, ended_index)}.",
         "",
+        *([f"Run again with later code after the full run (`bench/run.py --from-results … --rerun …`): {'; '.join(f'*{name}*' for name in reran)}.", ""]
+          if reran else []),
         "The *speed index* is the best of 3 runs of a fixed single-core Python loop on the machine that day: the",
         "same virtual machine type is not equally fast every day, so times from different runs compare only relative to it.",
         "",
@@ -499,17 +502,35 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS.md")
     ap.add_argument("--work", type=Path, default=HERE / "out")
     ap.add_argument("--from-results", type=Path, help="only render the document from a results.json of an earlier run")
+    ap.add_argument("--rerun", nargs="+", metavar="CASE", default=[],
+                    help="with --from-results: run these cases (by name) again with the current code, merge them in and "
+                    "write the merged results.json to --work")
     args = ap.parse_args()
+    if args.rerun and not args.from_results:
+        ap.error("--rerun needs --from-results")
     if args.from_results:
         saved = json.loads(args.from_results.read_text())
         known = {c.name: c for c in accuracy_cases(False) + real_cases() + scaling_cases(False)}
+        unknown = [n for n in args.rerun if n not in known]
+        if unknown:
+            ap.error(f"unknown case(s) {unknown}; known: {sorted(known)}")
         cases = []
         for c in saved["cases"]:
             case = known.get(c["name"]) or Case(c["name"], group=c["group"])
             case.results = {k: v for k, v in c.items() if k not in ("name", "group")}
             cases.append(case)
+        for i, case in enumerate(c for c in cases if c.name in args.rerun):
+            print(f"[rerun {i + 1}/{len(args.rerun)}] {case.name} …", flush=True)
+            case.results = {}
+            run_case(case, args.work / f"rerun{i:02d}", args.realdata if case.real else None)
+            print("    ", json.dumps(case.results), flush=True)
+        if args.rerun:
+            args.work.mkdir(parents=True, exist_ok=True)
+            saved["cases"] = [{"name": c.name, "group": c.group, **c.results} for c in cases]
+            saved["reran"] = list(dict.fromkeys(saved.get("reran", []) + args.rerun))
+            (args.work / "results.json").write_text(json.dumps(saved, indent=2))
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(render(cases, False, saved["validation"], saved.get("speed_index")))
+        args.out.write_text(render(cases, False, saved["validation"], saved.get("speed_index"), saved.get("reran"), saved.get("speed_index_end")))
         (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
         print(f"wrote {args.out}")
         return 0
@@ -529,11 +550,12 @@ def main() -> int:
     import validation
 
     sweep = validation.run(1 if args.quick else 3)
+    ended_index = speed_index()
     args.work.mkdir(parents=True, exist_ok=True)
     (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep,
-                                                      "speed_index": started_index}, indent=2))
+                                                      "speed_index": started_index, "speed_index_end": ended_index}, indent=2))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(cases, args.quick, sweep, started_index))
+    args.out.write_text(render(cases, args.quick, sweep, started_index, ended_index=ended_index))
     (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {args.out}")
     return 0
