@@ -114,15 +114,14 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
     }
 
 
-def compute_seconds(calibration: Path) -> float | None:
-    """The run's own compute time (``timing.compute_s`` of the calibration it wrote), if it recorded one."""
-    return json.loads(calibration.read_text()).get("timing", {}).get("compute_s")
+def own_times(calibration: Path) -> dict[str, float | None]:
+    """The run's own compute time (``timing.compute_s``) and its ground stage's time, where the file records them.
 
-
-def ground_seconds(calibration: Path) -> float | None:
-    """The ground stage's own time in the calibration rigcal wrote (None for the recipe's file)."""
-    stages = json.loads(calibration.read_text()).get("stages", [])
-    return next((s.get("seconds") for s in stages if s.get("name") == "ground"), None)
+    The recipe's file has no stages, so its ``ground_s`` is None.
+    """
+    doc = json.loads(calibration.read_text())
+    ground = next((s.get("seconds") for s in doc.get("stages", []) if s.get("name") == "ground"), None)
+    return {"compute_s": doc.get("timing", {}).get("compute_s"), "ground_s": ground}
 
 
 def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]:
@@ -150,7 +149,7 @@ def timed(cmd: list[str], output: Path) -> dict:
         run = measured(cmd)
         if run["returncode"] != 0:
             return run
-        runs.append({**run, "compute_s": compute_seconds(output), "ground_s": ground_seconds(output)})
+        runs.append({**run, **own_times(output)})
 
     def median(key: str) -> float | None:
         values = [r[key] for r in runs]
@@ -196,6 +195,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
 
 
 def machine(started_index: float | None = None, ended_index: float | None = None) -> str:
+    """The machine's description, with the run's speed index at its start and end where the run recorded them."""
     cpu = "unknown CPU"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -208,9 +208,10 @@ def machine(started_index: float | None = None, ended_index: float | None = None
     import open3d
     import pycolmap
 
+    indexes = [f"{v:.2f} s at the {when}" for v, when in ((started_index, "start"), (ended_index, "end")) if v is not None]
     return (f"{cpu}, {os.cpu_count()} cores, {mem:.0f} GiB RAM, {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}; "
-            f"speed index {'' if started_index is None else f'{started_index:.2f} s at the start, '}{speed_index() if ended_index is None else ended_index:.2f} s at the end")
+            f"Python {platform.python_version()}, numpy {np.__version__}, open3d {open3d.__version__}, pycolmap {pycolmap.__version__}"
+            + (f"; speed index {', '.join(indexes)}" if indexes else ""))
 
 
 def speed_index() -> float:
