@@ -200,6 +200,36 @@ class FineResult:
     converged: bool
 
 
+class Settling:
+    """When a Gauss-Newton loop has converged: its last step is within the tolerance, or it has come back
+    to a pose it held a few iterations before.
+
+    Near the solution the nearest-neighbour matches can flip between two or three sets, each of which
+    moves the pose onto the next: a limit cycle that never takes a small step (furnished room: 3 of 16
+    fine runs went round such a cycle of 3e-4° / 0.01 mm or 2e-3° / 0.07 mm steps until the iteration
+    limit, a third of the stage's matching). Its poses lie within a step of each other, far below what
+    the noise resolves, so the loop stops where it stands.
+    """
+
+    MEMORY = 8  # cycles of up to this many poses are recognised
+
+    def __init__(self, config: FineConfig, center: np.ndarray):
+        self._tol_r, self._tol_m = np.radians(config.tolerance_deg), config.tolerance_m
+        self._center = center
+        self._visited: list[np.ndarray] = []
+
+    def _within(self, xi: np.ndarray) -> bool:
+        return bool(np.linalg.norm(xi[:3]) < self._tol_r and np.linalg.norm(xi[3:]) < self._tol_m)
+
+    def done(self, step: np.ndarray, transform: np.ndarray) -> bool:
+        """After ``step`` took the loop to ``transform``."""
+        if self._within(step):
+            return True
+        back = any(self._within(log_about(transform @ poses.invert(seen), self._center)) for seen in self._visited)
+        self._visited = (self._visited + [transform])[-self.MEMORY :]
+        return back
+
+
 def _gate(config: FineConfig, level: int) -> float:
     gates = config.max_correspondence
     return gates[min(level, len(gates) - 1)]
@@ -227,7 +257,6 @@ def point_to_plane(
     """
     transform = np.array(initial, dtype=float)
     held_at = initial if prior_start is None else prior_start
-    tol_r = np.radians(config.tolerance_deg)
     prior = np.diag(
         np.r_[np.full(3, 1.0 / np.radians(config.prior_rotation_deg) ** 2), np.full(3, 1.0 / config.prior_translation_m**2)]
     )
@@ -236,6 +265,7 @@ def point_to_plane(
     for level, (src, tgt) in enumerate(zip(source, target), start=first_level):
         gate = _gate(config, level)
         converged = False
+        settling = Settling(config, center)
         it = 0
         for it in range(1, config.max_iterations + 1):
             m = match(src.cloud, tgt, transform, center, gate, config)
@@ -248,7 +278,7 @@ def point_to_plane(
             held = prior * config.prior_decay**level
             step = obs.solve(m.hessian + held, m.gradient + held @ moved)
             transform = exp_about(step, center) @ transform
-            if np.linalg.norm(step[:3]) < tol_r and np.linalg.norm(step[3:]) < config.tolerance_m:
+            if settling.done(step, transform):
                 converged = True
                 break
         iterations.append(it)
@@ -347,7 +377,7 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     """
     transform = np.array(initial, dtype=float)
     source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
-    tol_r = np.radians(config.tolerance_deg)
+    settling = Settling(config, center)
     for it in range(1, config.max_iterations + 1):
         moved = poses.transform_points(transform, src.cloud.points)
         idx, dist = tgt.index.nearest(moved)
@@ -364,7 +394,7 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
         info_jac = (info @ jac).reshape(-1, 6)  # Σ JᵀWJ and Σ JᵀWd as single matrix products
         step = -np.linalg.solve(stacked.T @ info_jac, info_jac.T @ d.reshape(-1))
         transform = exp_about(step, center) @ transform
-        if np.linalg.norm(step[:3]) < tol_r and np.linalg.norm(step[3:]) < config.tolerance_m:
+        if settling.done(step, transform):
             return transform, it, True
     return transform, config.max_iterations, False
 
