@@ -85,31 +85,33 @@ def topdown_svg(result, rig, title: str, size: int = 480) -> str:
 
 
 def _band_cloud(result, rig, name: str, voxel: float = 0.04, normals: bool = True):
-    """A camera's near-floor band, voxel-downsampled; with normals only if it is a target (they are costly)."""
-    import open3d as o3d  # only for the residual figures: rigcal's core does not need it otherwise
+    """A camera's near-floor band, voxel-downsampled, with its k-d tree; with normals only if it is a target
+    (they are costly). small_gicp does the geometry, which keeps Open3D's import out of ``rigcal refine``."""
+    import small_gicp  # only for the residual figures
 
     if "camera_points" not in result.cache:
         return None
     pts = result.band_points(name, rig, max_points=3000)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
+    if not len(pts):
+        return None
+    cloud = small_gicp.voxelgrid_sampling(small_gicp.PointCloud(pts), voxel)  # one thread: the same points every run
+    tree = small_gicp.KdTree(cloud)
     if normals:
-        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=30))
-    return pcd
+        small_gicp.estimate_normals(cloud, tree, num_neighbors=20)
+    return cloud, tree
 
 
 def pair_distances(bands: dict, source: str, target: str, gate: float = 0.10) -> np.ndarray:
     """Point-to-plane distances (mm) of ``source``'s near-floor points to ``target``'s surfaces (its normals)."""
-    import open3d as o3d  # as in _band_cloud
-
     s, t = bands.get(source), bands.get(target)
-    if s is None or t is None or not len(s.points) or not len(t.points):
+    if s is None or t is None:
         return np.empty(0)
-    corr = np.asarray(o3d.pipelines.registration.evaluate_registration(s, t, gate, np.eye(4)).correspondence_set)
-    if not len(corr):
-        return np.empty(0)
-    p, q = np.asarray(s.points)[corr[:, 0]], np.asarray(t.points)[corr[:, 1]]
-    n = np.asarray(t.normals)[corr[:, 1]]
-    return 1000.0 * np.abs(np.sum((p - q) * n, axis=1))
+    p = s[0].points()[:, :3]
+    idx, d2 = t[1].batch_knn_search(p, 1)
+    near = np.flatnonzero(d2[:, 0] < gate * gate)
+    q, n = t[0].points()[idx[near, 0].astype(np.int64), :3], t[0].normals()[idx[near, 0].astype(np.int64), :3]
+    known = np.any(n != 0, axis=1)  # small_gicp gives no normal where it found fewer than 5 neighbours
+    return 1000.0 * np.abs(np.sum((p[near[known]] - q[known]) * n[known], axis=1))
 
 
 def histogram_svg(before: np.ndarray, after: np.ndarray, title: str, width: int = 300, height: int = 150) -> str:

@@ -38,6 +38,8 @@ from rigcal.rig import Intrinsics
 from rigcal.unproject import ZED_BASELINE_M, CameraPoints
 
 from .config import BandConfig
+from .eig3 import smallest_eigenpairs
+from .neighbours import NeighbourIndex
 
 
 @dataclass
@@ -191,21 +193,39 @@ def voxel_representatives(points: np.ndarray, size: float) -> tuple[np.ndarray, 
 
 
 def local_geometry(points: np.ndarray, radius: float, max_nn: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals and covariance eigenvalues (ascending) of hybrid radius/k-NN neighbourhoods.
+    """Unit normals, and the covariance's smallest eigenvalue and trace, of hybrid radius/k-NN neighbourhoods.
 
-    Points with fewer than 3 neighbours get an isotropic unit covariance from
-    Open3D, which no planarity test accepts.
+    Returns ``(normals, spread)``, ``spread`` (N, 2) the smallest eigenvalue
+    and the trace: what a planarity test needs. A neighbourhood is a point's
+    ``max_nn`` nearest points (itself included) within ``radius``, as in
+    Open3D's hybrid search; one with fewer than 3 points gets an isotropic
+    unit covariance, which no planarity test accepts.
     """
-    import open3d as o3d
+    n = len(points)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros((0, 2))
+    idx, d2 = NeighbourIndex(points).k_nearest(points, min(max_nn, n))
+    inside = d2 < radius * radius
+    count = inside.sum(axis=1)
+    # Offsets from the point itself keep the sums well conditioned; a neighbour beyond the radius is
+    # replaced by the point itself, whose offset is zero. One coordinate at a time: 3x faster than (N, k, 3).
+    idx = np.where(inside, idx, np.arange(n)[:, None])
+    rel = [points[:, c][idx] - points[:, c, None] for c in range(3)]
+    mean = np.column_stack([r.sum(axis=1) for r in rel]) / count[:, None]
+    cov = np.empty((n, 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.einsum("nk,nk->n", rel[i], rel[j]) / count - mean[:, i] * mean[:, j]
+    cov[count < 3] = np.eye(3)
+    smallest, normals = smallest_eigenpairs(cov)
+    return normals, np.column_stack([np.clip(smallest, 0.0, None), np.trace(cov, axis1=1, axis2=2)])
 
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    cloud.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
-    eigval, eigvec = np.linalg.eigh(np.asarray(cloud.covariances))
-    return eigvec[:, :, 0], np.clip(eigval, 0.0, None)
 
-
-def planar_mask(eigval: np.ndarray, depth: np.ndarray, normals: np.ndarray, config: BandConfig, exact: bool = False) -> np.ndarray:
+def planar_mask(spread: np.ndarray, depth: np.ndarray, normals: np.ndarray, config: BandConfig, exact: bool = False) -> np.ndarray:
     """Neighbourhoods that are planar: thin for their size, or no thicker than the camera's noise at their range.
+
+    ``spread`` holds each neighbourhood's smallest covariance eigenvalue and
+    its trace (:func:`local_geometry`).
 
     A far wall's points are noisy, so its relative thickness can exceed a
     fixed threshold that near corners already fail; its thickness is still
@@ -217,9 +237,9 @@ def planar_mask(eigval: np.ndarray, depth: np.ndarray, normals: np.ndarray, conf
     corner's few stray points can thicken a neighbourhood, and they tilt its
     normal by a degree or two, enough to turn a pair by 0.02°.
     """
-    thickness = np.sqrt(eigval[:, 0])
-    total = np.maximum(eigval.sum(axis=1), 1e-18)
-    thin = eigval[:, 0] / total <= (config.exact_surface_variation if exact else config.max_surface_variation)
+    thickness = np.sqrt(spread[:, 0])
+    total = np.maximum(spread[:, 1], 1e-18)
+    thin = spread[:, 0] / total <= (config.exact_surface_variation if exact else config.max_surface_variation)
     floor = np.abs(normals[:, 1]) >= np.cos(np.radians(10.0))
     if config.noise_planarity <= 0 or floor.sum() < 50:
         return thin
@@ -259,18 +279,18 @@ def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_no
         normals = np.zeros((n, 3))
         return BandCloud(points, normals, sigma, bias, np.ones(n), np.zeros(n, dtype=bool), band.center, voxel_size)
     radius = max(config.normal_radius, 2.0 * voxel_size)
-    normals, eigval = local_geometry(points, radius, config.normal_max_nn)
+    normals, spread = local_geometry(points, radius, config.normal_max_nn)
     is_floor = np.abs(normals[:, 1]) >= np.cos(np.radians(config.floor_normal_deg))
     # The rest (wall bottoms, baseboards, legs, box sides) take their normals and planarity from
     # each other only: floor points within the radius of a wall bottom tilt its normal (12-16° in
     # the bottom 8 cm of a ZED wall at 5 m), and that tilt turns a pair by 0.05-0.2°.
     rest = ~is_floor
     if rest.sum() >= 3:
-        normals[rest], eigval[rest] = local_geometry(points[rest], radius, config.normal_max_nn)
+        normals[rest], spread[rest] = local_geometry(points[rest], radius, config.normal_max_nn)
     # Orient towards the camera: a surface is seen from its front.
     flip = np.einsum("ij,ij->i", normals, band.center - points) < 0
     normals[flip] *= -1.0
-    planar = planar_mask(eigval, depth, normals, config, band.exact)
+    planar = planar_mask(spread, depth, normals, config, band.exact)
     snap_normals(normals, config.snap_normals_deg)
     cloud = BandCloud(points, normals, sigma, bias, np.ones(n), is_floor, band.center, voxel_size)
     cloud = cloud.subset(planar)

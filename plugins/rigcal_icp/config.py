@@ -159,8 +159,8 @@ class FineConfig(_Strict):
     )
     gicp_backend: Literal["auto", "small_gicp", "open3d"] = Field(
         "auto",
-        description="library running GICP with 'neighbours' covariances (and point-to-plane's GICP first level): small_gicp "
-        "(about 2x faster) when installed, else Open3D",
+        description="library running GICP with 'neighbours' covariances (and point-to-plane's GICP first level): "
+        "'auto' = small_gicp (about 2x faster than Open3D)",
     )
 
 

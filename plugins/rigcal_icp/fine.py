@@ -5,8 +5,8 @@ The point-to-plane loop is written here rather than taken from Open3D's
 give: per-point weights from the depth noise (σ of both points, from range and
 confidence), an update restricted to the directions the pair can observe (a
 floor-only pair must not slide), and the exact residuals, weights and Hessian
-of the final iteration, from which the edge information is taken. Open3D still
-does the geometry: nearest neighbours (``open3d.core.nns``) and normals.
+of the final iteration, from which the edge information is taken. small_gicp's
+k-d tree finds the nearest neighbours (:mod:`.neighbours`).
 
 Residuals ``rᵢ = nᵢ·(C(pᵢ) − qᵢ)`` are whitened by
 ``σᵢ² = σ_p² + σ_q² + b_p² + b_q²`` (random noise and the expected depth
@@ -450,10 +450,4 @@ def refine(source: list[Level], target: list[Level], initial: np.ndarray, center
 
 
 def _backend(config: FineConfig) -> str:
-    if config.gicp_backend != "auto":
-        return config.gicp_backend
-    try:
-        import small_gicp  # noqa: F401
-    except ImportError:
-        return "open3d"
-    return "small_gicp"
+    return "small_gicp" if config.gicp_backend == "auto" else config.gicp_backend
