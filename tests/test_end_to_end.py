@@ -61,3 +61,18 @@ def test_reference_option_changes_the_rig_frame(scene_dir, tmp_path, capsys):
     doc = json.loads((out / "calibration.json").read_text())
     assert doc["reference"] == "cam2"
     np.testing.assert_allclose(np.array(doc["sensors"]["cam2"]["cam_from_rig"]), np.eye(4), atol=1e-12)
+
+
+def test_refine_does_not_load_open3d(scene_dir, tmp_path):
+    """Open3D's import alone takes 0.4-2.4 s on the 2-core machine, a tenth of a 4-camera run or more:
+    ``rigcal refine`` (every stage and the report) must not need it."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys; from rigcal.cli import main; "
+        f"code = main(['refine', {str(scene_dir / 'scene.h5')!r}, '--stage', 'icp', '-q', '-o', {str(tmp_path / 'out')!r}]); "
+        "print('loaded:', code, sorted(m for m in sys.modules if m.split('.')[0] == 'open3d'))"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=600)
+    assert run.stdout.strip().splitlines()[-1] == "loaded: 0 []", run.stdout[-500:] + run.stderr[-2000:]
