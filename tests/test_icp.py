@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from rigcal import evaluate, poses
-from rigcal.rig import Dataset
+from rigcal.rig import Dataset, Intrinsics
 from rigcal.stages import StageContext, available_stages
+from rigcal.unproject import CameraPoints
 from rigcal_icp import IcpConfig, IcpStage
-from rigcal_icp.band import BandCloud, BandPoints, build_cloud
+from rigcal_icp.band import BandCloud, BandPoints, build_cloud, camera_band
 from rigcal_icp.coarse import coarse_align
 from rigcal_icp.config import BandConfig, EdgeConfig, FineConfig, GraphConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
@@ -309,6 +310,40 @@ def test_wall_bottom_normals_are_not_tilted_by_the_floor_beside_them():
     assert np.median(tilt) < 3.0 and np.percentile(tilt, 90) < 6.0  # measured 1.2° and 2.8°
 
 
+def _floor_pixels(intrinsics: Intrinsics, stride: int, rng) -> CameraPoints:
+    """Every ``stride``-th pixel of a level camera 1 m above the floor that sees it, noisy along the rays."""
+    v, u = np.mgrid[0 : intrinsics.height : stride, 0 : intrinsics.width : stride]
+    below = v > intrinsics.cy + 20
+    u, v = u[below].astype(float), v[below].astype(float)
+    z = intrinsics.fy / (v - intrinsics.cy)
+    z *= 1.0 + rng.normal(0.0, 0.002, len(z)) * z
+    pts = np.c_[(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z, z]
+    keep = z < 8.0
+    return CameraPoints(pts[keep], 0.002 * z[keep] ** 2)
+
+
+def test_pooling_unprojects_densely_when_the_cached_points_leave_one_per_block():
+    """672×376 pools 2×2 pixel blocks: the ground stage's every second pixel leaves one point per block, so
+    the band asks for every pixel instead; HD720's 4×4 blocks already hold four of them."""
+    rng = np.random.default_rng(0)
+    world_from_camera = np.eye(4)
+    world_from_camera[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical y down = world -y, looking along world -z
+    world_from_camera[1, 3] = 1.0
+    for width, height, wanted in ((672, 376, [1]), (1280, 720, [])):
+        intrinsics = Intrinsics(width / 2.0, width / 2.0, width / 2.0, height / 2.0, width, height)
+        asked = []
+
+        def dense(stride, intrinsics=intrinsics, asked=asked):
+            asked.append(stride)
+            return _floor_pixels(intrinsics, stride, rng)
+
+        sparse = _floor_pixels(intrinsics, 2, rng)
+        band = camera_band("cam", sparse, intrinsics, world_from_camera, [0.06, 0.04], BandConfig(), stride=2, unproject_at=dense)
+        assert asked == wanted
+        per_block = len(sparse) / len(band.pooled) * (4 if wanted else 1)
+        assert 3.5 < per_block < 4.1  # four points averaged per block either way
+
+
 def _cloud(points, normals, center, voxel=0.04):
     n = len(points)
     is_floor = np.abs(normals[:, 1]) > 0.9
@@ -431,7 +466,9 @@ def test_plane_to_plane_gicp_recovers_a_motion_and_minimises_what_open3d_minimis
 
     assert cost(ours) <= cost(np.asarray(theirs)) < cost(truth)  # measured: 165.6518 ≤ 165.6532 < 165.6635
     diff = log_about(ours @ poses.invert(np.asarray(theirs)), center)
-    assert np.degrees(np.linalg.norm(diff[:3])) < 5e-3 and np.linalg.norm(diff[3:]) < 5e-5  # measured 0.0012° / 0.02 mm
+    # Measured 0.0010° / 0.062 mm (0.0012° / 0.02 mm before the loop stopped on a cycle of matches): the matches
+    # make the cost piecewise, so its minimum is a small set of poses, 1/60 of the noise wide here.
+    assert np.degrees(np.linalg.norm(diff[:3])) < 5e-3 and np.linalg.norm(diff[3:]) < 1.5e-4
 
 
 # --- whole stage on synthetic scenes -------------------------------------------------

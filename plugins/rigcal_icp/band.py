@@ -29,6 +29,7 @@ robust scale and the observability analysis look at the pair.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -336,10 +337,24 @@ def camera_band(
     config: BandConfig,
     baseline_m: float = ZED_BASELINE_M,
     floor_y: float = 0.0,
+    stride: int = 1,
+    unproject_at: Callable[[int], CameraPoints] | None = None,
 ) -> CameraBand:
-    """Pool, select, voxelise and analyse one camera's band at every level voxel size."""
+    """Pool, select, voxelise and analyse one camera's band at every level voxel size.
+
+    ``cam`` holds every ``stride``-th pixel. A pixel block must hold several of
+    them for pooling to average anything: with ``unproject_at`` (the camera's
+    points at a given stride), a block narrower than two strides is pooled
+    from points unprojected at ``block // 2`` instead. 672×376 pools 2×2
+    blocks; from the ground stage's every second pixel each block held one
+    point, so nothing was averaged and three pixels in four were never used
+    (4 cameras, seed 1: 0.70° / 40.3 mm -> 0.13° / 12.2 mm).
+    """
     noise = floor_noise(cam, world_from_camera, floor_y) * config.pool_reference_depth_m**2
-    pooled = pool_blocks(cam, intrinsics, block_size(intrinsics, config, noise), config)
+    block = block_size(intrinsics, config, noise)
+    if unproject_at is not None and 1 < block < 2 * stride:
+        cam = unproject_at(max(1, block // 2))
+    pooled = pool_blocks(cam, intrinsics, block, config)
     raw = select_band(pooled, world_from_camera, config, floor_y, intrinsics.fx * baseline_m)
     raw.exact = noise < config.pool_min_noise_m
     return CameraBand(name, raw, [build_cloud(raw, v, config) for v in level_voxels], pooled, floor_y)

@@ -28,6 +28,7 @@ from .overlap import Pair, overlap_pairs, partners
 
 STAGE = "icp"
 POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
+POINTS_CONFIG_KEY = "camera_points_config"  # ... with the UnprojectConfig (as a dict) they were made with
 GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
 
 
@@ -182,27 +183,38 @@ class IcpStage:
         return outcomes
 
     @staticmethod
-    def _points(ctx: StageContext, config: IcpConfig) -> dict[str, CameraPoints]:
-        """Camera-frame points: the ground stage's when cached, else unprojected here."""
+    def _points(ctx: StageContext, config: IcpConfig) -> dict[str, tuple[CameraPoints, UnprojectConfig | None]]:
+        """Camera-frame points, the ground stage's when cached, else unprojected here, and how they were made
+        (None: cached without their settings)."""
         cached = ctx.cache.get(POINTS_CACHE_KEY) or {}
-        out: dict[str, CameraPoints] = {}
+        settings = ctx.cache.get(POINTS_CONFIG_KEY)
+        cached_config = UnprojectConfig.model_validate(settings) if settings else None
+        out: dict[str, tuple[CameraPoints, UnprojectConfig | None]] = {}
         unproject_config = UnprojectConfig(stride=config.band.stride)
         for name in ctx.rig.names:
             if name in cached:
-                out[name] = cached[name]
+                out[name] = (cached[name], cached_config)
             elif name in ctx.observations:
-                out[name] = unproject(ctx.rig.sensors[name], ctx.observations[name], unproject_config)
+                out[name] = (unproject(ctx.rig.sensors[name], ctx.observations[name], unproject_config), unproject_config)
         return out
 
     def _bands(self, ctx: StageContext, config: IcpConfig, report: StageReport) -> dict[str, CameraBand]:
         """Every camera's band where the ground stage put it, judged and recorded."""
         voxels = [f * config.band.voxel_size for f in config.fine.levels]
 
-        def build(item: tuple[str, CameraPoints]) -> CameraBand:
-            name, cam = item
+        def again(name: str, made_with: UnprojectConfig | None):
+            """The camera's points made again at another pixel stride (None: it is not known how they were made)."""
+            if made_with is None or name not in ctx.observations:
+                return None
+            sensor, observations = ctx.rig.sensors[name], ctx.observations[name]
+            return lambda stride: unproject(sensor, observations, made_with.model_copy(update={"stride": stride}))
+
+        def build(item: tuple[str, tuple[CameraPoints, UnprojectConfig | None]]) -> CameraBand:
+            name, (cam, made_with) = item
             sensor = ctx.rig.sensors[name]
             return camera_band(
-                name, cam, sensor.intrinsics, ctx.rig.world_from_camera[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M
+                name, cam, sensor.intrinsics, ctx.rig.world_from_camera[name], voxels, config.band, sensor.baseline_m or ZED_BASELINE_M,
+                stride=made_with.stride if made_with is not None else 1, unproject_at=again(name, made_with),
             )
 
         bands: dict[str, CameraBand] = {}
