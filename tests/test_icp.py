@@ -602,16 +602,17 @@ def test_basin_from_3deg_10cm_comes_close_to_starting_at_the_truth():
 @pytest.mark.parametrize(
     "scene_kind, rot, trans, cameras, tol_deg, tol_mm",
     [
-        ("furnished", 1.0, 0.025, None, 0.35, 50.0),
-        ("bare", 3.0, 0.10, None, 0.8, 70.0),
-        ("corridor", 1.0, 0.025, 6, 0.45, 40.0),
+        ("furnished", 1.0, 0.025, None, 0.15, 28.0),
+        ("bare", 3.0, 0.10, None, 0.35, 20.0),
+        ("corridor", 1.0, 0.025, 6, 0.28, 30.0),
     ],
 )
 def test_stage_realistic_noise_converges(scene_kind, rot, trans, cameras, tol_deg, tol_mm):
     """Realistic ZED-like noise at 640×360, 4 frames: converges from 1° and 3° starts and never diverges.
 
     The accuracy is limited by the synthetic smooth disparity bias (0.04 px) that no pooling removes; the
-    tolerances are about 1.5× what is measured here (HD720 with 10 frames does about twice better).
+    tolerances are about 1.5× what is measured here: 0.097° / 18.1 mm, 0.231° / 10.7 mm, 0.185° / 19.3 mm
+    (furnished 0.346° / 21.2 mm while the 2×2 pooling blocks held one point each).
     """
     scene, ctx = _scene(scene=scene_kind, width=640, height=360, frames=4, init_rotation_deg=rot, init_translation_m=trans, cameras=cameras)
     before = _worst(ctx, scene)
