@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -26,7 +27,12 @@ from .overlap import Pair
 from .posegraph import Edge
 
 
-MOVED = "moved"  # how a rejection for an implausibly large correction begins
+@dataclass(frozen=True)
+class Rejection:
+    """Why a pair must not be trusted: ``kind`` for the program, ``text`` for the person reading the warning."""
+
+    kind: Literal["overlap", "unconstrained", "moved"]
+    text: str
 
 
 @dataclass
@@ -41,8 +47,7 @@ class PairInputs:
 @dataclass
 class PairOutcome:
     pair: Pair
-    accepted: bool
-    reason: str | None
+    rejection: Rejection | None
     correction: np.ndarray  # world correction, source → target, observable part only
     center: np.ndarray
     information: np.ndarray
@@ -53,9 +58,17 @@ class PairOutcome:
     seconds: float
 
     @property
+    def accepted(self) -> bool:
+        return self.rejection is None
+
+    @property
+    def reason(self) -> str | None:
+        return None if self.rejection is None else self.rejection.text
+
+    @property
     def implausible(self) -> bool:
         """Rejected because it moved further than the initial calibration can be wrong by."""
-        return self.reason is not None and self.reason.startswith(MOVED)
+        return self.rejection is not None and self.rejection.kind == "moved"
 
     def edge(self, world_from_source: np.ndarray, world_from_target: np.ndarray) -> Edge:
         """The pose-graph edge: measured ``target_from_source`` with this pair's information."""
@@ -170,16 +183,16 @@ def register_pair(
     info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
     correction = project_about(fine.transformation, center, obs.projector)  # what the pair cannot see does not move
     if applied is None:
-        reason = judge(fine, obs, correction, source.band.center, target.band.center, config)
+        rejection = judge(fine, obs, correction, source.band.center, target.band.center, config)
     else:
         # The whole correction since the first round, as far as this pair sees it: what the pose
         # graph moved along directions the pair cannot see (a chain's unobserved offset) is not its claim.
         first_center = poses.transform_points(poses.invert(applied), source.band.center[None])[0]
         whole = project_about(correction @ applied, center, obs.projector)
-        reason = judge(fine, obs, whole, first_center, target.band.center, config)
+        rejection = judge(fine, obs, whole, first_center, target.band.center, config)
 
     return PairOutcome(
-        pair, reason is None, reason, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
+        pair, rejection, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
     )
 
 
@@ -218,20 +231,20 @@ def alignment_score(source: Level, target: Level, transform: np.ndarray, gate: f
     return float(np.sum(np.clip(1.0 - u * u, 0.0, None) ** 2))
 
 
-def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_center, target_center, config: IcpConfig) -> str | None:
-    """Why the pair must not be trusted, in words; None when it can be."""
+def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_center, target_center, config: IcpConfig) -> Rejection | None:
+    """Why the pair must not be trusted; None when it can be."""
     m, e = fine.matches, config.edges
     inliers = int(m.inlier.sum())
     if inliers < e.min_inliers:
-        return f"too little overlap: {inliers} inlier matches (need {e.min_inliers})"
+        return Rejection("overlap", f"too little overlap: {inliers} inlier matches (need {e.min_inliers})")
     if m.fitness < e.min_fitness:
-        return f"too little overlap: fitness {m.fitness:.3f} (need {e.min_fitness:.3f})"
+        return Rejection("overlap", f"too little overlap: fitness {m.fitness:.3f} (need {e.min_fitness:.3f})")
     if obs.rank == 0:
-        return "the overlap constrains no direction"
+        return Rejection("unconstrained", "the overlap constrains no direction")
     rot_deg, disp_m = motion_of(correction, source_center)
     max_rot, max_disp = motion_bound(config, source_center, target_center)
     if rot_deg > max_rot:
-        return f"{MOVED} {rot_deg:.2f}° (more than {max_rot:.2f}° the initial calibration can be wrong by)"
+        return Rejection("moved", f"moved {rot_deg:.2f}° (more than {max_rot:.2f}° the initial calibration can be wrong by)")
     if disp_m > max_disp:
-        return f"{MOVED} {1000 * disp_m:.0f} mm (more than {1000 * max_disp:.0f} mm the initial calibration can be wrong by)"
+        return Rejection("moved", f"moved {1000 * disp_m:.0f} mm (more than {1000 * max_disp:.0f} mm the initial calibration can be wrong by)")
     return None
