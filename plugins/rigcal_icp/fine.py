@@ -207,7 +207,7 @@ class Settling:
     Near the solution the nearest-neighbour matches can flip between two or three sets, each of which
     moves the pose onto the next: a limit cycle that never takes a small step (furnished room: 3 of 16
     fine runs went round such a cycle of 3e-4° / 0.01 mm or 2e-3° / 0.07 mm steps until the iteration
-    limit, a third of the stage's matching). Its poses lie within a step of each other, far below what
+    limit, a quarter of the stage's matching). Its poses lie within a step of each other, far below what
     the noise resolves, so the loop stops where it stands.
     """
 
