@@ -468,6 +468,8 @@ def render_targets(cases: list[Case]) -> list[str]:
             f"{min(r['translation_mm'] for r in ours):.1f}–{max(r['translation_mm'] for r in ours):.1f} mm, and started at the truth at "
             f"{min(r['rotation_deg'] for r in truths):.3f}–{max(r['rotation_deg'] for r in truths):.3f}° / "
             f"{min(r['translation_mm'] for r in truths):.1f}–{max(r['translation_mm'] for r in truths):.1f} mm."]
+    nyu = next((c for c in cases if c.real == "nyu_diningroom" and "translation_mm" in c.results.get("rigcal", {})), None)
+    nyu_now = f", {nyu.results['rigcal']['rotation_deg']:.1f}° / {nyu.results['rigcal']['translation_mm']:.0f} mm now" if nyu else ""
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
               "  bias, which no rigid registration removes; rigcal started at the exact poses lands at the same level (the",
@@ -491,7 +493,7 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  the reference, and are reported and left as the ground stage put them. NYU's result depends on which",
               "  pairs are rejected for moving implausibly far (its edges move by 1–7°), which small changes flip: 2.4° /",
               "  119 mm before the bands pooled every pixel of its 2×2 blocks, 2.4–2.5° / 101–123 mm with the voxel",
-              "  size nudged by ±1 mm, 2.8° / 272 mm now.",
+              f"  size nudged by ±1 mm{nyu_now}.",
               "- **8× faster than the recipe**: the recipe here shares rigcal's own reading, ground stage and band",
               "  extraction, and a whole process spends about 1 s outside the computation (interpreter, imports, the",
               "  report); rigcal's own computation is two registration rounds (the second measures every pair again",
@@ -499,6 +501,21 @@ def render_targets(cases: list[Case]) -> list[str]:
               "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
               "  only relative to it."]
     return lines
+
+
+def save_results(path: Path, cases: list[Case], results: dict) -> None:
+    """``results.json``: every case's results plus the run's other records (validation, speed indexes, reran)."""
+    path.mkdir(parents=True, exist_ok=True)
+    cases_json = [{"name": c.name, "group": c.group, **c.results} for c in cases]
+    (path / "results.json").write_text(json.dumps({**results, "cases": cases_json}, indent=2))
+
+
+def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> None:
+    """BENCHMARKS.md and its figure, from the cases and the run's records."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"), results.get("speed_index_end")))
+    (out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
+    print(f"wrote {out}")
 
 
 def main() -> int:
@@ -531,14 +548,9 @@ def main() -> int:
             run_case(case, args.work / f"rerun{i:02d}", args.realdata if case.real else None)
             print("    ", json.dumps(case.results), flush=True)
         if args.rerun:
-            args.work.mkdir(parents=True, exist_ok=True)
-            saved["cases"] = [{"name": c.name, "group": c.group, **c.results} for c in cases]
             saved["reran"] = list(dict.fromkeys(saved.get("reran", []) + args.rerun))
-            (args.work / "results.json").write_text(json.dumps(saved, indent=2))
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(render(cases, False, saved["validation"], saved.get("speed_index"), saved.get("reran"), saved.get("speed_index_end")))
-        (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
-        print(f"wrote {args.out}")
+            save_results(args.work, cases, saved)
+        write_document(args.out, cases, False, saved)
         return 0
 
     started_index = speed_index()
@@ -556,14 +568,9 @@ def main() -> int:
     import validation
 
     sweep = validation.run(1 if args.quick else 3)
-    ended_index = speed_index()
-    args.work.mkdir(parents=True, exist_ok=True)
-    (args.work / "results.json").write_text(json.dumps({"cases": [{"name": c.name, "group": c.group, **c.results} for c in cases], "validation": sweep,
-                                                      "speed_index": started_index, "speed_index_end": ended_index}, indent=2))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(render(cases, args.quick, sweep, started_index, ended_index=ended_index))
-    (args.out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
-    print(f"wrote {args.out}")
+    results = {"validation": sweep, "speed_index": started_index, "speed_index_end": speed_index()}
+    save_results(args.work, cases, results)
+    write_document(args.out, cases, args.quick, results)
     return 0
 
 

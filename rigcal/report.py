@@ -103,13 +103,14 @@ def _band_cloud(result, rig, name: str, voxel: float = 0.04, normals: bool = Tru
 
 def pair_distances(bands: dict, source: str, target: str, gate: float = 0.10) -> np.ndarray:
     """Point-to-plane distances (mm) of ``source``'s near-floor points to ``target``'s surfaces (its normals)."""
-    s, t = bands.get(source), bands.get(target)
-    if s is None or t is None:
+    if bands.get(source) is None or bands.get(target) is None:
         return np.empty(0)
-    p = s[0].points()[:, :3]
-    idx, d2 = t[1].batch_knn_search(p, 1)
+    (source_cloud, _), (target_cloud, target_tree) = bands[source], bands[target]
+    p = source_cloud.points()[:, :3]
+    idx, d2 = target_tree.batch_knn_search(p, 1)
     near = np.flatnonzero(d2[:, 0] < gate * gate)
-    q, n = t[0].points()[idx[near, 0].astype(np.int64), :3], t[0].normals()[idx[near, 0].astype(np.int64), :3]
+    nearest = idx[near, 0].astype(np.int64)
+    q, n = target_cloud.points()[nearest, :3], target_cloud.normals()[nearest, :3]
     known = np.any(n != 0, axis=1)  # small_gicp gives no normal where it found fewer than 5 neighbours
     return 1000.0 * np.abs(np.sum((p[near[known]] - q[known]) * n[known], axis=1))
 

@@ -21,12 +21,9 @@ class NeighbourIndex:
     """Exact nearest neighbours among ``points`` (an empty set finds nothing)."""
 
     def __init__(self, points: np.ndarray):
-        self.points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         # small_gicp's tree crashes the interpreter when built on no points.
-        self._tree = small_gicp.KdTree(self.points, num_threads=THREADS) if len(self.points) else None
-
-    def __len__(self) -> int:
-        return len(self.points)
+        self._tree = small_gicp.KdTree(points, num_threads=THREADS) if len(points) else None
 
     def nearest(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Index of and distance to each query point's nearest point (index 0, distance inf if none)."""
