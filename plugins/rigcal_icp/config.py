@@ -137,8 +137,20 @@ class FineConfig(_Strict):
         1.0, ge=0, description="how much of the expected depth bias (band.depth_bias_px) enters each residual's variance (0 = random noise only)"
     )
     max_iterations: int = Field(30, ge=1, description="Gauss-Newton iterations per level")
-    tolerance_deg: float = Field(1e-4, gt=0, description="a level has converged when the rotation update is below this, degrees")
-    tolerance_m: float = Field(1e-5, gt=0, description="... and the translation update below this, metres")
+    tolerance_deg: float = Field(
+        1e-3,
+        gt=0,
+        description="a point-to-plane level has converged when the rotation update is below this, degrees (1e-4 gave the "
+        "same results to 0.1 mm with a third more matching)",
+    )
+    tolerance_m: float = Field(1e-4, gt=0, description="... and the translation update below this, metres")
+    gicp_tolerance_deg: float = Field(
+        1e-4,
+        gt=0,
+        description="the same for a GICP level, whose steps shrink more slowly (1e-3 stopped the furnished room's "
+        "plane-to-plane GICP 0.02° / 2.8 mm short)",
+    )
+    gicp_tolerance_m: float = Field(1e-5, gt=0, description="... and its translation update, metres")
     prior_rotation_deg: float = Field(
         1.0, gt=0, description="std of a weak prior holding the pair where the coarse stage left it, degrees (keeps barely observed directions from running away)"
     )
