@@ -110,22 +110,50 @@ def ransac_plane(points: np.ndarray, config: PlaneSearchConfig, seed: int) -> tu
     return Plane(normal, offset), inliers.astype(np.int64)
 
 
-def _normal_noise(points: np.ndarray, sigma: np.ndarray, offset: float) -> np.ndarray:
-    """Noise of the residual to a plane at distance ``offset``: ``σ_z·d/z``."""
-    return sigma * max(offset, 1e-6) / points[:, 2]
+@dataclass(frozen=True)
+class _Candidates:
+    """The points a plane may be refitted to, column by column, with their viewing rays ``(x/z, y/z, 1)``,
+    inverse depth and its noise: computed once per plane, read by every reweighted step (whole-column
+    arithmetic is several times faster than (N, 3) products and boolean row gathers on 50k points)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    normals: tuple[np.ndarray, np.ndarray, np.ndarray]  # local normals' columns (NaN = unknown)
+    sigma: np.ndarray  # depth noise
+    ray_x: np.ndarray
+    ray_y: np.ndarray
+    inverse: np.ndarray  # 1/z
+    sigma_inverse: np.ndarray  # noise of 1/z: σ_z/z²
+
+    @classmethod
+    def of(cls, cloud: PlanePoints) -> "_Candidates":
+        x, y, z = (np.ascontiguousarray(cloud.points[:, k]) for k in range(3))
+        normals = tuple(np.ascontiguousarray(cloud.normals[:, k]) for k in range(3))
+        inverse = 1.0 / z
+        return cls(x, y, z, normals, cloud.sigma, x * inverse, y * inverse, inverse, cloud.sigma * inverse * inverse)
+
+    def __len__(self) -> int:
+        return len(self.z)
 
 
-def _gate(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig) -> np.ndarray:
-    """Points near enough to ``plane``, and facing like it, to be fitted to it."""
-    noise = _normal_noise(cloud.points, cloud.sigma, plane.offset)
-    reach = np.maximum(config.ransac_distance_m, config.gate_sigmas * noise)
+def _gate(plane: Plane, c: _Candidates, config: PlaneSearchConfig) -> np.ndarray:
+    """Which candidates are near enough to ``plane``, and face like it, to be fitted to it: within the RANSAC
+    distance or ``gate_sigmas`` of their noise along the normal, ``σ_z·d/z``."""
+    n, d = plane.normal, plane.offset
+    reach = np.maximum(config.ransac_distance_m, (config.gate_sigmas * max(d, 1e-6)) * c.sigma / c.z)
     with np.errstate(invalid="ignore"):
-        facing = cloud.normals @ plane.normal >= np.cos(np.radians(config.max_normal_deg))
-    return facing & (np.abs(plane.distance(cloud.points)) < reach)
+        facing = c.normals[0] * n[0] + c.normals[1] * n[1] + c.normals[2] * n[2] >= np.cos(np.radians(config.max_normal_deg))
+    return facing & (np.abs(c.x * n[0] + c.y * n[1] + c.z * n[2] + d) < reach)
 
 
 def refit_plane(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig) -> PlaneFit:
-    """Iteratively reweighted least squares in inverse depth (Tukey × 1/σ²), starting from ``plane``.
+    """Iteratively reweighted least squares in inverse depth (Tukey × 1/σ²), starting from ``plane``."""
+    return _refit(plane, _Candidates.of(cloud), config)
+
+
+def _refit(plane: Plane, candidates: _Candidates, config: PlaneSearchConfig) -> PlaneFit:
+    """:func:`refit_plane` on prepared candidates.
 
     The iterates are snapped to a 1e-7 grid (0.1 µm, 6e-6°) until they stop
     moving, and the result is one more step from there: the fit then does not
@@ -134,17 +162,17 @@ def refit_plane(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig) -> 
     """
     current = _snap(plane)
     for _ in range(config.refit_iterations):
-        step = _irls_step(current, cloud, config)
+        step = _irls_step(current, candidates, config)
         if step is None:
             break
-        snapped = _snap(step[0])
+        snapped = _snap(step.plane)
         if np.array_equal(snapped.normal, current.normal) and snapped.offset == current.offset:
             break
         current = snapped
-    step = _irls_step(current, cloud, config)
+    step = _irls_step(current, candidates, config)
     if step is None:
-        return PlaneFit(current, 0, len(cloud), float("nan"), float("nan"), float("nan"), float("nan"))
-    return _fit_quality(*step, len(cloud))
+        return PlaneFit(current, 0, len(candidates), float("nan"), float("nan"), float("nan"), float("nan"))
+    return _fit_quality(step, candidates, len(candidates))
 
 
 def _snap(plane: Plane) -> Plane:
@@ -152,39 +180,52 @@ def _snap(plane: Plane) -> Plane:
     return Plane(normal / np.linalg.norm(normal), round(float(plane.offset), 7))
 
 
-def _irls_step(plane: Plane, cloud: PlanePoints, config: PlaneSearchConfig):
-    """One reweighted solve from ``plane``: the new plane and what it was fitted to (None if nothing)."""
-    near = _gate(plane, cloud, config)
-    z = cloud.points[near, 2]
-    rays, inverse = cloud.points[near] / z[:, None], 1.0 / z
-    sigma_inverse = cloud.sigma[near] / z**2
-    e = (rays @ (-plane.normal / plane.offset) - inverse) / sigma_inverse
+@dataclass(frozen=True)
+class _Step:
+    """One reweighted solve: the new plane, the candidates it was fitted to, their weights, the robust
+    scale and the weighted normal matrix ``Σ w r rᵀ`` of the rays."""
+
+    plane: Plane
+    near: np.ndarray  # candidate indices
+    weights: np.ndarray
+    scale: float
+    normal_matrix: np.ndarray  # (3, 3)
+
+
+def _irls_step(plane: Plane, c: _Candidates, config: PlaneSearchConfig) -> _Step | None:
+    """One reweighted solve from ``plane`` (None if nothing is left to fit)."""
+    near = np.flatnonzero(_gate(plane, c, config))
+    rx, ry, inverse, sigma_inverse = c.ray_x[near], c.ray_y[near], c.inverse[near], c.sigma_inverse[near]
+    g = -plane.normal / plane.offset  # q: 1/z = q·ray
+    e = (rx * g[0] + ry * g[1] + g[2] - inverse) / sigma_inverse
     scale = max(1.4826 * float(np.median(np.abs(e))) if len(e) else 0.0, MIN_SCALE)
     u = e / (config.tukey_c * scale)
     weights = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0) / sigma_inverse**2
     if np.count_nonzero(weights) < 3:
         return None
-    weighted = rays * weights[:, None]
-    q = np.linalg.solve(weighted.T @ rays, weighted.T @ inverse)
-    return Plane(-q / np.linalg.norm(q), 1.0 / float(np.linalg.norm(q))), rays, inverse, weights, scale
+    wx, wy = weights * rx, weights * ry
+    sxy, sx, sy = float(wx @ ry), float(wx.sum()), float(wy.sum())
+    normal_matrix = np.array([[float(wx @ rx), sxy, sx], [sxy, float(wy @ ry), sy], [sx, sy, float(weights.sum())]])
+    q = np.linalg.solve(normal_matrix, np.array([float(wx @ inverse), float(wy @ inverse), float(weights @ inverse)]))
+    return _Step(Plane(-q / np.linalg.norm(q), 1.0 / float(np.linalg.norm(q))), near, weights, scale, normal_matrix)
 
 
-def _fit_quality(
-    plane: Plane, rays: np.ndarray, inverse: np.ndarray, weights: np.ndarray, scale: float, searched: int
-) -> PlaneFit:
-    inlier = weights > 0
-    count = int(np.count_nonzero(inlier))
-    residual = plane.distance(rays[inlier] / inverse[inlier, None])
+def _fit_quality(step: _Step, c: _Candidates, searched: int) -> PlaneFit:
+    plane, scale = step.plane, step.scale
+    inlier = step.near[step.weights > 0]
+    count = len(inlier)
+    n = plane.normal
+    residual = c.x[inlier] * n[0] + c.y[inlier] * n[1] + c.z[inlier] * n[2] + plane.offset
     rms_mm = 1000.0 * float(np.sqrt(np.mean(residual**2))) if count else float("nan")
     normal_sigma_deg = offset_sigma_mm = float("nan")
     if count >= 3:
         # cov(q) = s²·(Σ w r rᵀ)⁻¹ (weights are 1/σ², rescaled by the observed scale²);
         # n = −q/|q| and d = 1/|q| give cov(n) = d²·P·cov(q)·P (P = I − nnᵀ), var(d) = d⁴·nᵀcov(q)n.
-        cov_q = np.linalg.inv((rays * weights[:, None]).T @ rays) * scale**2
-        project = np.eye(3) - np.outer(plane.normal, plane.normal)
+        cov_q = np.linalg.inv(step.normal_matrix) * scale**2
+        project = np.eye(3) - np.outer(n, n)
         cov_n = plane.offset**2 * project @ cov_q @ project
         normal_sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov_n)[-1], 0.0))))
-        offset_sigma_mm = 1000.0 * plane.offset**2 * float(np.sqrt(max(plane.normal @ cov_q @ plane.normal, 0.0)))
+        offset_sigma_mm = 1000.0 * plane.offset**2 * float(np.sqrt(max(n @ cov_q @ n, 0.0)))
     return PlaneFit(plane, count, searched, rms_mm, normal_sigma_deg, offset_sigma_mm, scale)
 
 
@@ -204,8 +245,8 @@ def find_planes(
             break
         if len(found[1]) * len(remaining) / len(sample) < _min_inliers(len(cloud), config):
             break  # RANSAC finds the largest plane first: every later one is smaller still
-        candidates = cloud.take(remaining)
-        fit = refit_plane(found[0], candidates, config)
+        candidates = _Candidates.of(cloud.take(remaining))
+        fit = _refit(found[0], candidates, config)
         if fit.inliers < _min_inliers(len(cloud), config):
             break
         fits.append(replace(fit, points=len(cloud)))
