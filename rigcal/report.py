@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import html
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -91,13 +92,14 @@ def _band_cloud(result, rig, name: str, voxel: float = 0.04, normals: bool = Tru
 
     if "camera_points" not in result.cache:
         return None
-    pts = result.band_points(name, rig, max_points=3000)
+    pts = result.band_points(name, rig, max_points=1000)  # a few thousand points: plenty for a histogram
     if not len(pts):
         return None
     cloud = small_gicp.voxelgrid_sampling(small_gicp.PointCloud(pts), voxel)  # one thread: the same points every run
-    tree = small_gicp.KdTree(cloud)
+    threads = os.cpu_count() or 1  # the tree and the normals are the same on any number
+    tree = small_gicp.KdTree(cloud, num_threads=threads)
     if normals:
-        small_gicp.estimate_normals(cloud, tree, num_neighbors=20)
+        small_gicp.estimate_normals(cloud, tree, num_neighbors=20, num_threads=threads)
     return cloud, tree
 
 
