@@ -13,6 +13,7 @@ own poses (real frames). Writes docs/BENCHMARKS.md and bench/out/results.json.
 from __future__ import annotations
 
 import argparse
+import compileall
 import json
 import os
 import platform
@@ -518,6 +519,13 @@ def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> 
     print(f"wrote {out}")
 
 
+def precompile() -> None:
+    """Byte-compile rigcal, as an installed package is: where PYTHONDONTWRITEBYTECODE is set (this machine's
+    default environment) every timed run would otherwise compile the package's ~40 modules again (0.2 s)."""
+    for package in (ROOT / "rigcal", ROOT / "plugins"):
+        compileall.compile_dir(package, quiet=1)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer cases (a few minutes)")
@@ -531,6 +539,7 @@ def main() -> int:
     args = ap.parse_args()
     if args.rerun and not args.from_results:
         ap.error("--rerun needs --from-results")
+    precompile()
     if args.from_results:
         saved = json.loads(args.from_results.read_text())
         known = {c.name: c for c in accuracy_cases(False) + real_cases() + scaling_cases(False)}

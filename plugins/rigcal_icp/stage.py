@@ -33,9 +33,10 @@ GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
 
 
 def in_parallel(fn, items: list) -> list:
-    """``[fn(x) for x in items]`` on every core, in order. Worth it for the bands (Open3D's covariances and
-    numpy's batched eigen-solves release the GIL: 4 HD720 cameras 0.57 -> 0.3 s); the pairs' Python-level
-    loops are not (measured slower)."""
+    """``[fn(x) for x in items]`` on every core, in order. Worth it for the bands, where one camera's numpy
+    gathers and eigen-solves overlap another's k-d tree search (small_gicp holds the GIL while it searches):
+    4 HD720 cameras, both rounds, 1.42-1.52 s -> 1.07-1.24 s. Not for the pairs, whose short Python-level
+    steps hold the GIL (1.67-1.77 s against 1.74 s serial), nor for the ground stage's planes."""
     if len(items) < 2:
         return [fn(x) for x in items]
     with ThreadPoolExecutor(max_workers=min(len(items), os.cpu_count() or 1)) as pool:
