@@ -147,8 +147,8 @@ class FineConfig(_Strict):
     gicp_tolerance_deg: float = Field(
         1e-4,
         gt=0,
-        description="the same for a GICP level, whose steps shrink more slowly (1e-3 stopped the furnished room's "
-        "plane-to-plane GICP 0.02° / 2.8 mm short)",
+        description="the same for a GICP level (on the furnished room plane-to-plane GICP lands at 15.0 or 17.6 mm, flipped "
+        "by a 1e-13 change of the floor planes; at 1e-3 it landed at 17.7 mm from both, so GICP keeps the stricter tolerance)",
     )
     gicp_tolerance_m: float = Field(1e-5, gt=0, description="... and its translation update, metres")
     prior_rotation_deg: float = Field(
