@@ -138,19 +138,13 @@ class FineConfig(_Strict):
     )
     max_iterations: int = Field(30, ge=1, description="Gauss-Newton iterations per level")
     tolerance_deg: float = Field(
-        1e-3,
-        gt=0,
-        description="a point-to-plane level has converged when the rotation update is below this, degrees (1e-4 gave the "
-        "same results to 0.1 mm with a third more matching)",
-    )
-    tolerance_m: float = Field(1e-4, gt=0, description="... and the translation update below this, metres")
-    gicp_tolerance_deg: float = Field(
         1e-4,
         gt=0,
-        description="the same for a GICP level (on the furnished room plane-to-plane GICP lands at 15.0 or 17.6 mm, flipped "
-        "by a 1e-13 change of the floor planes; at 1e-3 it landed at 17.7 mm from both, so GICP keeps the stricter tolerance)",
+        description="a level has converged when the rotation update is below this, degrees (ICP's steps shrink slowly where "
+        "matches slide: 1e-3 / 0.1 mm saved a fifth of the matching but stopped such pairs short, the furnished room "
+        "without the static bias 0.0245° -> 0.032°)",
     )
-    gicp_tolerance_m: float = Field(1e-5, gt=0, description="... and its translation update, metres")
+    tolerance_m: float = Field(1e-5, gt=0, description="... and the translation update below this, metres")
     prior_rotation_deg: float = Field(
         1.0, gt=0, description="std of a weak prior holding the pair where the coarse stage left it, degrees (keeps barely observed directions from running away)"
     )

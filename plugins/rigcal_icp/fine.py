@@ -205,16 +205,16 @@ class Settling:
     to a pose it held a few iterations before.
 
     Near the solution the nearest-neighbour matches can flip between two or three sets, each of which
-    moves the pose onto the next: a limit cycle that never takes a small step (furnished room, at a
-    tolerance of 1e-4° / 0.01 mm: 3 of 16 fine runs went round such a cycle of 3e-4° / 0.01 mm or
-    2e-3° / 0.07 mm steps until the iteration limit, a quarter of the stage's matching). Its poses lie within a step of each other, far below what
+    moves the pose onto the next: a limit cycle that never takes a small step (furnished room: 3 of 16
+    fine runs went round such a cycle of 3e-4° / 0.01 mm or 2e-3° / 0.07 mm steps until the iteration
+    limit, a quarter of the stage's matching). Its poses lie within a step of each other, far below what
     the noise resolves, so the loop stops where it stands.
     """
 
     MEMORY = 8  # cycles of up to this many poses are recognised
 
-    def __init__(self, center: np.ndarray, tolerance_deg: float, tolerance_m: float):
-        self._tol_r, self._tol_m = np.radians(tolerance_deg), tolerance_m
+    def __init__(self, config: FineConfig, center: np.ndarray):
+        self._tol_r, self._tol_m = np.radians(config.tolerance_deg), config.tolerance_m
         self._center = center
         self._visited: list[np.ndarray] = []
 
@@ -265,7 +265,7 @@ def point_to_plane(
     for level, (src, tgt) in enumerate(zip(source, target), start=first_level):
         gate = _gate(config, level)
         converged = False
-        settling = Settling(center, config.tolerance_deg, config.tolerance_m)
+        settling = Settling(config, center)
         it = 0
         for it in range(1, config.max_iterations + 1):
             m = match(src.cloud, tgt, transform, center, gate, config)
@@ -346,8 +346,8 @@ def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, conf
         max_correspondence_distance=gate,
         num_threads=1,  # deterministic: see coarse.py
         max_iterations=config.max_iterations,
-        rotation_epsilon=np.radians(config.gicp_tolerance_deg),
-        translation_epsilon=config.gicp_tolerance_m,
+        rotation_epsilon=np.radians(config.tolerance_deg),
+        translation_epsilon=config.tolerance_m,
     )
     return np.array(result.T_target_source), int(result.iterations), bool(result.converged)
 
@@ -377,7 +377,7 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     """
     transform = np.array(initial, dtype=float)
     source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
-    settling = Settling(center, config.gicp_tolerance_deg, config.gicp_tolerance_m)
+    settling = Settling(config, center)
     for it in range(1, config.max_iterations + 1):
         moved = poses.transform_points(transform, src.cloud.points)
         idx, dist = tgt.index.nearest(moved)
