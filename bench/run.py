@@ -520,8 +520,9 @@ def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> 
 
 
 def precompile() -> None:
-    """Byte-compile rigcal, as an installed package is: where PYTHONDONTWRITEBYTECODE is set (this machine's
-    default environment) every timed run would otherwise compile the package's ~40 modules again (0.2 s)."""
+    """Byte-compile rigcal, as an installed package is: where PYTHONDONTWRITEBYTECODE is set (as it is on the
+    machine docs/BENCHMARKS.md was measured on) every timed run would otherwise compile the package's ~40
+    modules again (0.2 s)."""
     for package in (ROOT / "rigcal", ROOT / "plugins"):
         compileall.compile_dir(package, quiet=1)
 
