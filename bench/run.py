@@ -391,9 +391,13 @@ def render_targets(cases: list[Case]) -> list[str]:
     def err(c: Case, key: str = "rigcal") -> tuple[float, float]:
         return c.results[key]["rotation_deg"], c.results[key]["translation_mm"]
 
+    near_misses: list[tuple[str, float]] = []  # basin rows missed by a few millimetres / hundredths of a degree
+
     def basin(label: str, case: Case, truth: dict) -> None:
         rr, tt = err(case)
         ratio = max(rr / truth["rotation_deg"], tt / truth["translation_mm"])
+        if 1.2 < ratio < 2.0:
+            near_misses.append((label.rstrip(": ").replace(": ", " "), ratio))
         add(f"{label} within 1.2× of starting at the truth",
             f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
 
@@ -478,11 +482,14 @@ def render_targets(cases: list[Case]) -> list[str]:
               f" {max(c.results['rigcal']['rotation_deg'] for c in free):.3f}° / {max(c.results['rigcal']['translation_mm'] for c in free):.1f} mm."
               if free else "  *from truth* column).",
               *without_bias,
-              "- **Basin (1.2×) on the 1°/2.5 cm bare room, the corridor's seed 3 and the furnished room from 3°/10 cm**",
-              "  (the last at 1.20×, by 0.002°): started at the truth and from the initial guess, the result differs by a",
-              "  few millimetres or hundredths of a degree, in either direction from one scene to the next.",
+              *([f"- **Basin (1.2×) on {', '.join(f'{label} ({ratio:.2f}×)' for label, ratio in near_misses)}**: started at the"]
+                if near_misses else ["- **Basin (1.2×)**: started at the"]),
+              "  truth and from the initial guess, the result differs by a few millimetres or hundredths of a degree, in",
+              "  either direction from one scene to the next, so a row near 1.2× can pass in one run and fail in the next.",
               "  Where the cameras are decides which world voxels their band points fall into: shifting the voxel grid by",
-              "  up to 2.7 cm moved the white-noise-only furnished result between 1.3 and 2.9 mm.",
+              "  up to 2.7 cm moved the white-noise-only furnished result between 1.3 and 2.9 mm, and a 1e-13 change of the",
+              "  ground stage's floor planes moved the furnished GICP row from 15.0 to 17.6 mm (a near tie between two",
+              "  fine-stage starts flipped, and the second round's bands fell into other voxels).",
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
               "  along-corridor offset is barely observed, and cameras on opposite sides see opposite walls, so the offset",
               "  across the corridor between the two sides can be unobserved altogether (seeds 2 and 4). rigcal warns which",
