@@ -472,3 +472,27 @@ def test_worst_case_aruco_errors_are_still_levelled(scene_name):
     errors = camera_errors(result.rig, scene.truth)
     assert max(e.gravity_deg for e in errors.values()) < 0.15
     assert max(e.height_mm for e in errors.values()) < 5
+
+
+def test_refit_uncertainty_matches_the_spread_over_noise_draws():
+    """The refit's 1-σ normal and offset figures are what repeated noisy views of the same floor scatter by."""
+    plane = Plane(np.array([0.0, -0.8, -0.6]), 2.0)
+    basis = np.linalg.svd(plane.normal[None])[2][1:]
+    rng = np.random.default_rng(7)
+    on = -plane.offset * plane.normal + rng.uniform(-2, 2, (4000, 2)) @ basis
+    on = on[on[:, 2] > 0.5]
+    sigma = 0.003 * on[:, 2] ** 2  # stereo-like: along the ray, growing with z²
+    normals = np.tile(plane.normal, (len(on), 1))
+    tilts, offsets, reported = [], [], []
+    for _ in range(60):
+        z = on[:, 2] + rng.normal(0.0, sigma)
+        points = on * (z / on[:, 2])[:, None]  # the noise moves each point along its ray
+        fit = refit_plane(plane, PlanePoints(points, sigma, normals), PlaneSearchConfig())
+        tilts.append([fit.plane.normal @ b for b in basis])
+        offsets.append(fit.plane.offset)
+        reported.append((fit.normal_sigma_deg, fit.offset_sigma_mm))
+    normal_spread = np.degrees(np.max(np.std(np.array(tilts), axis=0)))
+    offset_spread = 1000.0 * np.std(offsets)
+    normal_sigma, offset_sigma = np.median(np.array(reported), axis=0)
+    assert 0.75 < normal_sigma / normal_spread < 1.35
+    assert 0.75 < offset_sigma / offset_spread < 1.35
