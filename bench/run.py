@@ -28,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from rigcal.evaluate import camera_errors  # noqa: E402
+from rigcal.evaluate import AXES, axis_errors, camera_errors  # noqa: E402
 from rigcal.io.calibration import read_calibration  # noqa: E402
 from rigcal.io.hdf5 import read_depth_file  # noqa: E402
 from rigcal.rig import Rig  # noqa: E402
@@ -105,14 +105,34 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
     truth_cal = read_calibration(truth)
     est = read_calibration(calibration)
     truth_rig = Rig(sensors, truth_cal.world_from_sensor, truth_cal.reference)
-    errs = camera_errors(Rig(sensors, est.world_from_sensor, truth_cal.reference), truth_rig)
+    est_rig = Rig(sensors, est.world_from_sensor, truth_cal.reference)
+    errs = camera_errors(est_rig, truth_rig)
     others = [e for n, e in errs.items() if n != truth_cal.reference] or list(errs.values())
-    return {
+    out = {
         "rotation_deg": max(e.rotation_deg for e in others),
         "translation_mm": max(e.translation_mm for e in others),
         "gravity_deg": max(e.gravity_deg for e in errs.values()),
         "height_mm": max(e.height_mm for e in errs.values()),
     }
+    ratios = uncertainty_ratios(json.loads(calibration.read_text()), axis_errors(est_rig, truth_rig), truth_cal.reference)
+    if ratios:
+        out["error_over_std"] = ratios
+    return out
+
+
+def uncertainty_ratios(doc: dict, errors: dict[str, np.ndarray], reference: str) -> dict[str, list[float]]:
+    """Per axis (rx … tz), each camera's |error| over the std its calibration.json reports (cameras without one,
+    and the reference, left out): about 68 % below 1 and 95 % below 2 if the reported uncertainty is honest."""
+    out: dict[str, list[float]] = {a: [] for a in AXES}
+    for name, error in errors.items():
+        reported = doc.get("sensors", {}).get(name, {}).get("uncertainty")
+        if name == reference or not reported:
+            continue
+        std = np.r_[reported["rotation_deg"], reported["translation_mm"]]
+        for axis, e, s in zip(AXES, error, std):
+            if s > 0:
+                out[axis].append(round(float(abs(e) / s), 3))
+    return {a: v for a, v in out.items() if v}
 
 
 def own_times(calibration: Path) -> dict[str, float | None]:
@@ -369,8 +389,28 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r.get('ground_s'), 2)} | {_f(r['peak_mb'], 0)} | "
                              f"{_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
     lines += render_validation(validation or [])
+    lines += render_uncertainty(cases)
     lines += render_targets(cases)
     return "\n".join(lines) + "\n"
+
+
+def render_uncertainty(cases: list[Case]) -> list[str]:
+    """How often each axis's error is within 1, 2 and 3 of the std calibration.json reports, over the synthetic
+    cases (the real frames' poses are themselves off by more than rigcal's uncertainty)."""
+    synthetic = [c for c in cases if c.real is None and "error_over_std" in c.results.get("rigcal", {})]
+    if not synthetic:
+        return []
+    lines = ["", "## Do the reported uncertainties cover the errors?", "",
+             "Each camera's |error| against the truth over the std its `calibration.json` reports for that axis (world axes,",
+             f"relative to the reference), over every camera of the {len(synthetic)} synthetic cases above. An honest Gaussian",
+             "uncertainty has 68 % / 95 % / 99.7 % of them within 1 / 2 / 3 and a median of 0.67.", "",
+             "| axis | cameras | within 1 | within 2 | within 3 | median | largest |", "|---|---|---|---|---|---|---|"]
+    for axis in AXES:
+        r = np.array([v for c in synthetic for v in c.results["rigcal"]["error_over_std"].get(axis, [])])
+        if len(r):
+            lines.append(f"| {axis} | {len(r)} | {np.mean(r <= 1):.0%} | {np.mean(r <= 2):.0%} | {np.mean(r <= 3):.0%} | "
+                         f"{np.median(r):.2f} | {r.max():.1f} |")
+    return lines
 
 
 def _find(cases: list[Case], **attrs) -> Case | None:

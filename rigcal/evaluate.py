@@ -52,3 +52,19 @@ def worst(errors: dict[str, CameraError]) -> CameraError:
         gravity_deg=max(e.gravity_deg for e in errors.values()),
         height_mm=max(e.height_mm for e in errors.values()),
     )
+
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # the axes calibration.json reports each camera's uncertainty on
+
+
+def axis_errors(estimate: Rig, truth: Rig, reference: str | None = None) -> dict[str, np.ndarray]:
+    """Per camera, its error along the axes its uncertainty is reported on (:data:`AXES`): rotation about
+    world x, y, z (degrees) and displacement of the camera centre along them (millimetres), with the
+    estimate carried onto the truth by the reference camera's pose (relative to it, like ``rotation_deg``)."""
+    ref = reference or truth.reference
+    carry = truth.world_from_camera[ref] @ poses.invert(estimate.world_from_camera[ref])
+    out = {}
+    for name in truth.names:
+        moved, true = carry @ estimate.world_from_camera[name], truth.world_from_camera[name]
+        out[name] = np.r_[np.degrees(poses.so3_log(moved[:3, :3] @ true[:3, :3].T)), 1000.0 * (moved[:3, 3] - true[:3, 3])]
+    return out

@@ -99,3 +99,23 @@ def test_nearest_rotation_is_a_rotation(m):
     r = poses.nearest_rotation(m)
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
     assert abs(np.linalg.det(r) - 1) < 1e-9
+
+
+small_rotvec = st.tuples(*(st.floats(-0.05, 0.05, allow_nan=False),) * 3).map(np.array)
+
+
+@given(rigid(), rigid(), rigid(), small_rotvec, vec3)
+@settings(max_examples=50, deadline=None)
+def test_axis_errors_read_back_a_perturbation_about_the_camera_centre(world_shift, ref_pose, cam_pose, r, t):
+    """An estimate whose whole world is moved, and one camera turned by ``r`` about its centre and shifted by
+    ``t``, has exactly that error along the axes its uncertainty is reported on."""
+    from rigcal.evaluate import axis_errors
+    from rigcal.rig import Intrinsics, Rig, Sensor
+
+    sensors = {n: Sensor(n, Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)) for n in ("ref", "cam")}
+    truth = Rig(sensors, {"ref": ref_pose, "cam": cam_pose}, "ref")
+    moved = poses.make_pose(poses.so3_exp(r) @ cam_pose[:3, :3], cam_pose[:3, 3] + t)
+    estimate = Rig(sensors, {"ref": world_shift @ ref_pose, "cam": world_shift @ moved}, "ref")
+    errors = axis_errors(estimate, truth)
+    np.testing.assert_allclose(errors["cam"], np.r_[np.degrees(r), 1000.0 * t], atol=1e-6)
+    np.testing.assert_allclose(errors["ref"], 0.0, atol=1e-6)
