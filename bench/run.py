@@ -395,7 +395,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
 
 
 def render_uncertainty(cases: list[Case]) -> list[str]:
-    """How often each axis's error is within 1, 2 and 3 of the std calibration.json reports, over the synthetic
+    """How often each axis's error is within 1, 2 and 3 times the std calibration.json reports, over the synthetic
     cases (the real frames' poses are themselves off by more than rigcal's uncertainty)."""
     synthetic = [c for c in cases if c.real is None and "error_over_std" in c.results.get("rigcal", {})]
     if not synthetic:
