@@ -114,18 +114,18 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
         "gravity_deg": max(e.gravity_deg for e in errs.values()),
         "height_mm": max(e.height_mm for e in errs.values()),
     }
-    ratios = uncertainty_ratios(json.loads(calibration.read_text()), axis_errors(est_rig, truth_rig), truth_cal.reference)
+    ratios = uncertainty_ratios(est.extra["sensor_entries"], axis_errors(est_rig, truth_rig), truth_cal.reference)
     if ratios:
         out["error_over_std"] = ratios
     return out
 
 
-def uncertainty_ratios(doc: dict, errors: dict[str, np.ndarray], reference: str) -> dict[str, list[float]]:
+def uncertainty_ratios(sensors: dict, errors: dict[str, np.ndarray], reference: str) -> dict[str, list[float]]:
     """Per axis (rx … tz), each camera's |error| over the std its calibration.json reports (cameras without one,
     and the reference, left out): about 68 % below 1 and 95 % below 2 if the reported uncertainty is honest."""
     out: dict[str, list[float]] = {a: [] for a in AXES}
     for name, error in errors.items():
-        reported = doc.get("sensors", {}).get(name, {}).get("uncertainty")
+        reported = sensors.get(name, {}).get("uncertainty")
         if name == reference or not reported:
             continue
         std = np.r_[reported["rotation_deg"], reported["translation_mm"]]

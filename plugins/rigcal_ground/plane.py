@@ -127,11 +127,14 @@ class _Candidates:
     sigma_inverse: np.ndarray  # noise of 1/z: σ_z/z²
 
     @classmethod
-    def of(cls, cloud: PlanePoints) -> "_Candidates":
-        x, y, z = (np.ascontiguousarray(cloud.points[:, k]) for k in range(3))
-        normals = tuple(np.ascontiguousarray(cloud.normals[:, k]) for k in range(3))
+    def of(cls, cloud: PlanePoints, index: np.ndarray | None = None) -> "_Candidates":
+        """The points of ``cloud`` (those at ``index`` only, if given), gathered column by column."""
+        rows = np.arange(len(cloud)) if index is None else index
+        x, y, z = (cloud.points[rows, k] for k in range(3))
+        normals = tuple(cloud.normals[rows, k] for k in range(3))
+        sigma = cloud.sigma[rows]
         inverse = 1.0 / z
-        return cls(x, y, z, normals, cloud.sigma, x * inverse, y * inverse, inverse, cloud.sigma * inverse * inverse)
+        return cls(x, y, z, normals, sigma, x * inverse, y * inverse, inverse, sigma * inverse * inverse)
 
     def __len__(self) -> int:
         return len(self.z)
@@ -245,7 +248,7 @@ def find_planes(
             break
         if len(found[1]) * len(remaining) / len(sample) < _min_inliers(len(cloud), config):
             break  # RANSAC finds the largest plane first: every later one is smaller still
-        candidates = _Candidates.of(cloud.take(remaining))
+        candidates = _Candidates.of(cloud, remaining)
         fit = _refit(found[0], candidates, config)
         if fit.inliers < _min_inliers(len(cloud), config):
             break
