@@ -1,7 +1,9 @@
 """Coarse alignment: KISS-ICP point-to-point on a coarse grid, adaptive threshold.
 
 Uses kiss-icp's own ``VoxelHashMap``, ``Registration`` and adaptive threshold
-as a library (no KISSConfig). After the ground stage only yaw and XZ can be
+as a library (no KISSConfig), straight from its C++ binding: the Python
+wrappers around the same three classes import kiss-icp's configuration and
+pydantic-settings, 0.2-0.27 s of every run here. After the ground stage only yaw and XZ can be
 badly wrong, and only what stands on the floor can fix them: the band's
 vertical structure (wall bottoms, baseboards, legs, box sides) is dropped onto
 the floor plane, which turns the band into a 2-D "scan" of outlines, the kind
@@ -84,35 +86,33 @@ def coarse_align(
     the initial calibration can be wrong by; a pass that leaves it (KISS
     sliding along a corridor, say) is undone and the passes stop there.
     """
-    from kiss_icp.mapping import VoxelHashMap
-    from kiss_icp.pybind import kiss_icp_pybind
-    from kiss_icp.registration import Registration
+    from kiss_icp.pybind import kiss_icp_pybind as kiss
 
     estimate = np.eye(4) if initial is None else np.array(initial, dtype=float)
     if not len(source.sources[0]) or not len(target.maps[0]):
         return CoarseResult(estimate, [], 0)
     max_range = float(np.max(np.linalg.norm(source.sources[0] - source.center, axis=1)))
-    adaptive = kiss_icp_pybind._AdaptiveThreshold(
+    adaptive = kiss._AdaptiveThreshold(
         initial_threshold=pair_model_error(config, max_range) / 3.0,
         min_motion_th=config.min_motion_m,
         max_range=max_range,
     )
     # One thread: a parallel reduction sums in a different order on every run, and the same input must give
     # the same calibration to the last bit.
-    registration = Registration(
+    registration = kiss._Registration(
         max_num_iterations=config.max_iterations, convergence_criterion=config.convergence, max_num_threads=1
     )
     thresholds: list[float] = []
     n_source = 0
     for voxel, map_points, src in zip(config.voxel_sizes, target.maps, source.sources):
-        local_map = VoxelHashMap(voxel_size=voxel, max_distance=1e6, max_points_per_voxel=config.max_points_per_voxel)
-        local_map.add_points(map_points)
+        local_map = kiss._VoxelHashMap(voxel_size=voxel, max_distance=1e6, max_points_per_voxel=config.max_points_per_voxel)
+        local_map._add_points(kiss._Vector3dVector(map_points))
         n_source = len(src)
         # KISS's sigma, never beyond what the 27-voxel neighbourhood can reach.
         sigma = min(float(adaptive._compute_threshold()), voxel)
         thresholds.append(sigma)
-        new = registration.align_points_to_map(
-            points=src,
+        new = registration._align_points_to_map(
+            points=kiss._Vector3dVector(src),
             voxel_map=local_map,
             initial_guess=estimate,
             max_correspondance_distance=3.0 * sigma,
