@@ -114,6 +114,9 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
         "gravity_deg": max(e.gravity_deg for e in errs.values()),
         "height_mm": max(e.height_mm for e in errs.values()),
     }
+    # Every camera's own levelling error, the reference's too: what prior_std_deg / height_prior_std_mm claim.
+    out["levelling"] = {"tilt_deg": [round(e.gravity_deg, 5) for e in errs.values()],
+                        "height_mm": [round(e.height_mm, 3) for e in errs.values()]}
     ratios = uncertainty_ratios(est.extra["sensor_entries"], axis_errors(est_rig, truth_rig), truth_cal.reference)
     if ratios:
         out["error_over_std"] = ratios
@@ -410,6 +413,24 @@ def render_uncertainty(cases: list[Case]) -> list[str]:
         if len(r):
             lines.append(f"| {axis} | {len(r)} | {np.mean(r <= 1):.0%} | {np.mean(r <= 2):.0%} | {np.mean(r <= 3):.0%} | "
                          f"{np.median(r):.2f} | {r.max():.1f} |")
+    return lines + render_levelling(synthetic)
+
+
+def render_levelling(synthetic: list[Case]) -> list[str]:
+    """The levelling accuracy rx, rz and ty count for both cameras, against the levelling errors the cases had."""
+    from rigcal_icp.config import GraphConfig
+
+    graph = GraphConfig()
+    lines = ["", "rx, rz and ty count both cameras' levelling error, at the ground stage's claimed accuracy",
+             f"(`prior_std_deg` {graph.prior_std_deg}°, `height_prior_std_mm` {graph.height_prior_std_mm} mm): the edges compare the floors",
+             "the cameras were levelled on, so they cannot see it. The levelling errors every camera (the reference too) had:", "",
+             "| noise | cameras | tilt rms per axis | height rms |", "|---|---|---|---|"]
+    for noise in dict.fromkeys(c.noise for c in synthetic):
+        runs = [c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and "levelling" in c.results["rigcal"]]
+        tilt = np.array([v for r in runs for v in r["tilt_deg"]])
+        height = np.array([v for r in runs for v in r["height_mm"]])
+        if len(tilt):  # a tilt's two axes share its square
+            lines.append(f"| {noise} | {len(tilt)} | {np.sqrt(np.mean(tilt**2) / 2):.3f}° | {np.sqrt(np.mean(height**2)):.2f} mm |")
     return lines
 
 

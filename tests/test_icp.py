@@ -180,6 +180,61 @@ def test_graph_unobserved_direction_and_unconnected_camera_stay():
     assert std[1] > np.radians(5) and std[3] > 0.5 and std[4] < 0.01  # yaw and x unobserved, height observed
 
 
+def test_relative_covariance_is_what_levelling_errors_do_to_the_errors_the_bench_measures():
+    """Every camera, the reference too, off by its own levelling error (rx, rz about its centre and ty): the
+    scatter of ``evaluate.axis_errors`` (relative to the reference) is what ``relative_covariance`` reports,
+    the reference's tilt carried to each camera by the lever arm. A camera the graph knows worse than its
+    levelling keeps the graph's figure; one the ground stage could not level gets no floor."""
+    from rigcal.rig import Rig, Sensor
+    from rigcal_icp.posegraph import GraphResult, relative_covariance
+
+    names, truth, _, _ = _graph(seed=4, n=4)
+    ref = names[0]
+    tilt, height = np.radians(0.05), 0.003
+    levelling = np.array([tilt**2, tilt**2, height**2])
+    graph_cov = {n: np.diag([1e-10] * 3 + [1e-8] * 3) for n in names[1:]}
+    graph_cov[names[2]][1, 1] = graph_cov[names[2]][4, 4] = (0.004) ** 2  # its graph height std beyond the levelling
+    result = GraphResult(truth, graph_cov, [], [], names[1:], [], 1, True)
+    reported = relative_covariance(result, ref, {n: levelling for n in names if n != names[3]})
+
+    rng = np.random.default_rng(0)
+    sensors = {n: Sensor(n, Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)) for n in names}
+    truth_rig = Rig(sensors, truth, ref)
+    samples = []
+    for _ in range(3000):
+        moved = {}
+        for n in names:
+            rx, rz, ty = rng.normal(0.0, np.sqrt(levelling)) if n != names[3] else np.zeros(3)
+            moved[n] = poses.make_pose(poses.so3_exp([rx, 0.0, rz]) @ truth[n][:3, :3], truth[n][:3, 3] + [0.0, ty, 0.0])
+        errors = evaluate.axis_errors(Rig(sensors, moved, ref), truth_rig)
+        samples.append(np.concatenate([np.r_[np.radians(errors[n][:3]), errors[n][3:] / 1000.0] for n in names[1:]]))
+    scatter = np.cov(np.array(samples).T)
+    for k, n in enumerate(names[1:]):
+        own = np.diag(graph_cov[n]).copy()  # what the graph knows beyond the levelling the samples carry
+        if n != names[3]:
+            own[[0, 2, 4]] = np.maximum(own[[0, 2, 4]], levelling) - levelling
+        expected = scatter[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] + np.diag(own)
+        std = np.sqrt(np.diag(reported[n]))
+        assert std[4] > 0.004  # the lever arm lifts ty above each camera's own 3 mm
+        # 3000 samples: about 2.6 % on a variance, 1.8 % of σσ on a covariance
+        np.testing.assert_array_less(np.abs(reported[n] - expected), 0.08 * np.outer(std, std), err_msg=n)
+
+
+def test_relative_covariance_in_gauge_mode_matches_holding_the_reference_fixed():
+    """With no levelling prior, only the relative poses are known: the gauge-mode graph's joint covariance, turned
+    into the reference's frame, is the covariance of the graph that holds the reference fixed."""
+    from rigcal_icp.posegraph import relative_covariance
+
+    names, truth, initial, edges = _graph(seed=5, n=4)
+    fixed = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0, consistency_test=False))
+    gauge = solve(initial, names[0], edges, GraphConfig(prior_weight=0.0, reference="gauge", consistency_test=False))
+    relative = relative_covariance(gauge, names[0], {})
+    for n in names[1:]:
+        std = np.sqrt(np.diag(fixed.covariance[n]))
+        np.testing.assert_allclose(relative[n], fixed.covariance[n], atol=0.02 * std.max() ** 2, err_msg=n)
+        np.testing.assert_allclose(np.sqrt(np.diag(relative[n])), std, rtol=0.02, err_msg=n)
+
+
 def test_edge_residual_is_gauge_free_and_its_jacobians_are_exact():
     """The residual depends on the relative pose only; the analytic Jacobians match finite differences."""
     from rigcal_icp.posegraph import _update, edge_jacobians, edge_residual

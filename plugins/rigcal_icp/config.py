@@ -205,9 +205,17 @@ class GraphConfig(_Strict):
     prior_weight: float = Field(
         1.0, ge=0, description="weight of the pitch/roll prior keeping the ground stage's gravity alignment (0 = free 6-DOF)"
     )
-    prior_std_deg: float = Field(0.05, gt=0, description="pitch/roll accuracy of the ground stage the prior encodes, degrees")
+    prior_std_deg: float = Field(
+        0.05,
+        gt=0,
+        description="pitch/roll accuracy of the ground stage: the prior encodes it, and each camera's reported uncertainty "
+        "relative to the reference counts it for both cameras, degrees",
+    )
     height_prior_std_mm: float = Field(
-        3.0, gt=0, description="height accuracy of the ground stage, kept by the same prior (scaled by prior_weight), millimetres"
+        3.0,
+        gt=0,
+        description="height accuracy of the ground stage, kept by the same prior (scaled by prior_weight) and counted the "
+        "same way, millimetres",
     )
     reference: Literal["fixed", "gauge"] = Field(
         "fixed",

@@ -378,6 +378,51 @@ def _solve(
     return GraphResult(x, covariance, edge_weights, edge_chi, free, problem.unconnected, it, converged, cost, history, joint)
 
 
+LEVELLED_AXES = (0, 2, 4)  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
+
+
+def relative_covariance(result: GraphResult, reference: str, levelling: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Each solved camera's covariance relative to the reference, with both cameras' levelling error in it.
+
+    ``levelling[name]`` holds the variances (rad², rad², m²) of rx, rz and ty
+    the ground stage levelled the camera to; a camera it could not level has
+    none. A camera's depth bias tilts and lifts the floor it sees, so the
+    ground stage levels it on a floor that is off by that bias, and the edges,
+    which compare the same floors, find the bands in agreement: on the bench's
+    108 synthetic cameras, each relative rx/rz error is the difference of the
+    two cameras' levelling errors to 0.001°, and each relative ty error that
+    difference plus the reference's tilt times the distance to 0.1 mm. The
+    graph's own covariance holds the reference fixed and lets the edges
+    narrow the tilt below the levelling, so a levelled camera's rx, rz, ty
+    variances are floored at its levelling and the reference's levelling is
+    added, carried to the camera by the lever arm: the camera's error relative
+    to the reference is ``x - L·x_ref`` with ``L = [[I, 0], [-[d]×, I]]`` (a
+    tilt ``r`` of the reference about its centre moves the camera, ``d`` away,
+    by ``r × d`` relative to it). In 'gauge' mode the graph solved the
+    reference's levelling along with the rest: its joint covariance with the
+    camera is used, the reference's own block floored the same way.
+    """
+    def floored(cov: np.ndarray, name: str) -> np.ndarray:
+        out = cov.copy()
+        if name in levelling:
+            out[LEVELLED_AXES, LEVELLED_AXES] = np.maximum(np.diag(cov)[list(LEVELLED_AXES)], levelling[name])
+        return out
+
+    gauge = reference in result.solved  # 'gauge' mode: the graph solved the reference's levelling too
+    ref_cov = floored(result.covariance[reference] if gauge else np.zeros((6, 6)), reference)
+    origin = result.poses[reference][:3, 3]
+    out = {}
+    for name in result.solved:
+        if name == reference:
+            out[name] = result.covariance[name]  # gauge mode: its own levelling, as the graph solved it
+            continue
+        lever = np.eye(6)
+        lever[3:, :3] = -poses.hat(result.poses[name][:3, 3] - origin)
+        cross = result.joint[(name, reference)] @ lever.T if gauge else np.zeros((6, 6))
+        out[name] = floored(result.covariance[name], name) + lever @ ref_cov @ lever.T - cross - cross.T
+    return out
+
+
 # 99.9 % quantiles of χ² with 1..6 degrees of freedom.
 CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52, 6: 22.46}
 

@@ -106,7 +106,7 @@ class IcpStage:
                 o.pair.source,
                 o.pair.target,
             )
-        self._apply(ctx, report, result, config, bands)
+        self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
         self._report_edges(report, outcomes, accepted, result, skipped)
         report.summary = {
             "cameras_refined": len(result.solved),
@@ -262,16 +262,18 @@ class IcpStage:
                 report.cameras[name]["status"] = "no_overlap"
 
     @staticmethod
-    def _apply(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, config: IcpConfig, bands) -> None:
+    def _apply(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, config: IcpConfig, bands, levelled) -> None:
         g = config.graph
         ref = ctx.rig.reference
+        levelling = np.array([np.radians(g.prior_std_deg)] * 2 + [g.height_prior_std_mm / 1000.0]) ** 2
+        relative = posegraph.relative_covariance(result, ref, {n: levelling for n in levelled})
         ctx.uncertainty[ref] = {"rotation_deg": [0.0, 0.0, 0.0], "translation_mm": [0.0, 0.0, 0.0]}
         report.cameras.setdefault(ref, {})["status"] = "reference"
         for name in result.solved:
             before = ctx.rig.world_from_camera[name]
             after = result.poses[name]
             ctx.set_pose(name, after)
-            std = np.sqrt(np.clip(np.diag(result.covariance[name]), 0.0, None))
+            std = np.sqrt(np.clip(np.diag(relative[name]), 0.0, None))
             rot_std = np.degrees(std[:3])
             trans_std = 1000.0 * std[3:]
             ctx.uncertainty[name] = {
