@@ -599,6 +599,37 @@ def test_coarse_stage_brings_3deg_10cm_into_the_fine_basin(noise_free_small):
         assert np.degrees(np.linalg.norm(diff[:3])) < 0.01 and np.linalg.norm(diff[3:]) < 0.002
 
 
+def test_pair_refines_the_coarse_result_too_only_where_it_could_converge_elsewhere(noise_free_small, monkeypatch):
+    """A coarse result that moved the band beyond the fine gate is refined as a second start, unless the fine
+    stage from the bands' own poses already converged within a finest voxel of it; a start further off is
+    refined, scored and, ending somewhere worse, not kept."""
+    import rigcal_icp.edge as edge_module
+    from rigcal.stages import StageReport
+    from rigcal_icp.coarse import CoarseResult
+
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    stage = IcpStage()
+    config = IcpConfig(fine=FineConfig(max_correspondence=[0.008]))
+    bands = stage._bands(ctx, config, StageReport("icp"))
+    inputs = {n: stage._inputs(b, config) for n, b in bands.items()}
+    a, b = "cam0", "cam1"
+    real_fine = edge_module._fine_from
+    converged = real_fine(inputs[a], inputs[b], np.eye(4), config)[1].transformation
+    voxel = inputs[a].levels[-1].cloud.voxel_size
+    calls = []
+    monkeypatch.setattr(edge_module, "_fine_from", lambda *args: calls.append(args[2]) or real_fine(*args))
+    for offset, starts in ((0.3 * voxel, 1), (3.0 * voxel, 2)):
+        coarse = poses.make_pose(np.eye(3), [offset, 0.0, 0.0]) @ converged
+        assert edge_module._moves_beyond(inputs[a].levels[0], coarse, 0.008)  # beyond the fine gate: two starts due
+        monkeypatch.setattr(edge_module, "coarse_align", lambda *args, **kw: CoarseResult(coarse, [0.1], 100))
+        calls.clear()
+        out = register_pair(inputs[a], inputs[b], Pair(a, b, 1.0, 100), config)
+        assert len(calls) == starts and np.array_equal(calls[0], np.eye(4))
+        assert out.coarse.used is False
+        np.testing.assert_array_equal(out.fine.transformation, converged)
+
+
 def test_stage_noise_free_small(noise_free_small):
     scene, levelled = noise_free_small
     ctx = levelled()

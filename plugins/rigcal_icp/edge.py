@@ -168,15 +168,19 @@ def register_pair(
         # legs) it can slide into a wrong basin that matches better than the start did. As it moved the
         # band further than the fine stage's gate (median point), refine from both and keep the one
         # whose converged alignment agrees better, judged within one and a half finest voxels (a wrong
-        # basin a few centimetres off still scores well under the wider matching gate).
-        coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
+        # basin a few centimetres off still scores well under the wider matching gate) -- unless the
+        # fine stage already converged to within a finest voxel of the coarse result, whose refinement
+        # then ends where this one did (furnished room: 4 such pairs, 0.03-0.65 mm apart).
         finest = (source.levels[-1], target.levels[-1])
-        gate = 1.5 * finest[1].cloud.voxel_size
-        coarse.used = alignment_score(*finest, coarse_fine.transformation, gate, config) > alignment_score(
-            *finest, fine.transformation, gate, config
-        )
-        if coarse.used:
-            initial, center, fine = coarse.transformation, coarse_center, coarse_fine
+        coarse.used = False
+        if _moves_beyond(finest[0], poses.invert(fine.transformation) @ coarse.transformation, finest[0].cloud.voxel_size):
+            coarse_center, coarse_fine = _fine_from(source, target, coarse.transformation, config)
+            gate = 1.5 * finest[1].cloud.voxel_size
+            coarse.used = alignment_score(*finest, coarse_fine.transformation, gate, config) > alignment_score(
+                *finest, fine.transformation, gate, config
+            )
+            if coarse.used:
+                initial, center, fine = coarse.transformation, coarse_center, coarse_fine
     obs = fine.observability
     m = fine.matches
     shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
