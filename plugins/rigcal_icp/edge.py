@@ -170,7 +170,8 @@ def register_pair(
         # whose converged alignment agrees better, judged within one and a half finest voxels (a wrong
         # basin a few centimetres off still scores well under the wider matching gate) -- unless the
         # fine stage already converged to within a finest voxel of the coarse result, whose refinement
-        # then ends where this one did (furnished room: 4 such pairs, 0.03-0.65 mm apart).
+        # then nearly always ends where this one did (the furnished room's 4 such pairs 0.03-0.65 mm
+        # apart; one of the bare room's from 3°/10 cm, 13.8 mm from it, 11 mm apart).
         finest = (source.levels[-1], target.levels[-1])
         coarse.used = False
         if _moves_beyond(finest[0], poses.invert(fine.transformation) @ coarse.transformation, finest[0].cloud.voxel_size):

@@ -378,7 +378,7 @@ def _solve(
     return GraphResult(x, covariance, edge_weights, edge_chi, free, problem.unconnected, it, converged, cost, history, joint)
 
 
-LEVELLED_AXES = (0, 2, 4)  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
+LEVELLED_AXES = np.array([0, 2, 4])  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
 
 
 def relative_covariance(result: GraphResult, reference: str, levelling: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -405,7 +405,7 @@ def relative_covariance(result: GraphResult, reference: str, levelling: dict[str
     def floored(cov: np.ndarray, name: str) -> np.ndarray:
         out = cov.copy()
         if name in levelling:
-            out[LEVELLED_AXES, LEVELLED_AXES] = np.maximum(np.diag(cov)[list(LEVELLED_AXES)], levelling[name])
+            out[LEVELLED_AXES, LEVELLED_AXES] = np.maximum(np.diag(cov)[LEVELLED_AXES], levelling[name])
         return out
 
     gauge = reference in result.solved  # 'gauge' mode: the graph solved the reference's levelling too
