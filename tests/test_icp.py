@@ -699,6 +699,9 @@ def test_stage_realistic_noise_converges(scene_kind, rot, trans, cameras, tol_de
     The accuracy is limited by the synthetic smooth disparity bias (0.04 px) that no pooling removes; the
     tolerances are about 1.5× what is measured here: 0.097° / 18.1 mm, 0.231° / 10.7 mm, 0.185° / 19.3 mm
     (furnished 0.346° / 21.2 mm while the 2×2 pooling blocks held one point each).
+
+    Every camera's error on every axis is within 3 times the std it reports (at most 2.1 times here; 4.6 times,
+    in height, when the reported uncertainty left out the two cameras' levelling).
     """
     scene, ctx = _scene(scene=scene_kind, width=640, height=360, frames=4, init_rotation_deg=rot, init_translation_m=trans, cameras=cameras)
     before = _worst(ctx, scene)
@@ -708,6 +711,10 @@ def test_stage_realistic_noise_converges(scene_kind, rot, trans, cameras, tol_de
     assert worst.rotation_deg < before.rotation_deg and worst.translation_mm < before.translation_mm
     assert worst.gravity_deg < 0.15 and worst.height_mm < 5.0
     assert report.summary["graph_converged"]
+    for name, error in evaluate.axis_errors(ctx.rig, scene.truth).items():
+        if name != ctx.rig.reference:
+            std = np.r_[ctx.uncertainty[name]["rotation_deg"], ctx.uncertainty[name]["translation_mm"]]
+            assert np.all(np.abs(error) <= 3.0 * std), (name, np.round(np.abs(error) / std, 2))
 
 
 def test_isolated_camera_is_warned_and_left_alone():
