@@ -175,7 +175,7 @@ def _refit(plane: Plane, candidates: _Candidates, config: PlaneSearchConfig) -> 
     step = _irls_step(current, candidates, config)
     if step is None:
         return PlaneFit(current, 0, len(candidates), float("nan"), float("nan"), float("nan"), float("nan"))
-    return _fit_quality(step, candidates, len(candidates))
+    return _fit_quality(step, candidates)
 
 
 def _snap(plane: Plane) -> Plane:
@@ -213,7 +213,7 @@ def _irls_step(plane: Plane, c: _Candidates, config: PlaneSearchConfig) -> _Step
     return _Step(Plane(-q / np.linalg.norm(q), 1.0 / float(np.linalg.norm(q))), near, weights, scale, normal_matrix)
 
 
-def _fit_quality(step: _Step, c: _Candidates, searched: int) -> PlaneFit:
+def _fit_quality(step: _Step, c: _Candidates) -> PlaneFit:
     plane, scale = step.plane, step.scale
     inlier = step.near[step.weights > 0]
     count = len(inlier)
@@ -229,7 +229,7 @@ def _fit_quality(step: _Step, c: _Candidates, searched: int) -> PlaneFit:
         cov_n = plane.offset**2 * project @ cov_q @ project
         normal_sigma_deg = float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov_n)[-1], 0.0))))
         offset_sigma_mm = 1000.0 * plane.offset**2 * float(np.sqrt(max(n @ cov_q @ n, 0.0)))
-    return PlaneFit(plane, count, searched, rms_mm, normal_sigma_deg, offset_sigma_mm, scale)
+    return PlaneFit(plane, count, len(c), rms_mm, normal_sigma_deg, offset_sigma_mm, scale)
 
 
 def find_planes(

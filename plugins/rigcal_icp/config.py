@@ -7,6 +7,7 @@ the ground stage (floor at y = 0, +Y up, pitch / roll / height right to about
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -241,6 +242,12 @@ class GraphConfig(_Strict):
         1.5, gt=0, description="a camera whose solved rotation std exceeds this on some axis is flagged as not fully observed, degrees"
     )
     observed_max_translation_mm: float = Field(100.0, gt=0, description="same, for translation (std, millimetres)")
+
+    @property
+    def levelling_variance(self) -> tuple[float, float, float]:
+        """Variances (rad², rad², m²) of the rx, rz and ty the ground stage levels a camera to."""
+        tilt = math.radians(self.prior_std_deg) ** 2
+        return tilt, tilt, (self.height_prior_std_mm / 1000.0) ** 2
 
 
 class IcpConfig(_Strict):

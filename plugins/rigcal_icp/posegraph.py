@@ -202,8 +202,9 @@ class _Problem:
         self.col = {n: 6 * k for k, n in enumerate(self.free)}
         self.size = 6 * len(self.free)
         self.dofs = [max(e.dof, 1) for e in self.used]
-        self.prior_info = config.prior_weight / np.radians(config.prior_std_deg) ** 2
-        self.height_info = config.prior_weight / (config.height_prior_std_mm / 1000.0) ** 2
+        tilt_var, _, height_var = config.levelling_variance
+        self.prior_info = config.prior_weight / tilt_var
+        self.height_info = config.prior_weight / height_var
         self.prior_scale = prior_scale or {}
         self.stay = np.r_[
             np.full(3, 1.0 / np.radians(config.unobserved_rotation_deg) ** 2), np.full(3, 1.0 / config.unobserved_translation_m**2)

@@ -265,7 +265,7 @@ class IcpStage:
     def _apply(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, config: IcpConfig, bands, levelled) -> None:
         g = config.graph
         ref = ctx.rig.reference
-        levelling = np.array([np.radians(g.prior_std_deg)] * 2 + [g.height_prior_std_mm / 1000.0]) ** 2
+        levelling = np.array(g.levelling_variance)
         relative = posegraph.relative_covariance(result, ref, {n: levelling for n in levelled})
         ctx.uncertainty[ref] = {"rotation_deg": [0.0, 0.0, 0.0], "translation_mm": [0.0, 0.0, 0.0]}
         report.cameras.setdefault(ref, {})["status"] = "reference"
