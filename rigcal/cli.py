@@ -131,7 +131,7 @@ def refine(
         Optional[float], typer.Option(help="how far the initial calibration's rotations can be off, degrees (default 3, ArUco's worst case)")
     ] = None,
     initial_translation: Annotated[
-        Optional[float], typer.Option(help="how far its positions can be off, metres (default 0.10); a tighter bound rejects wrong matches sooner")
+        Optional[float], typer.Option(help="how far its positions can be off, metres (default 0.10); a tighter bound rejects wrong matches sooner and holds what no edge sees closer to the initial calibration")
     ] = None,
     colmap_model: Annotated[Optional[Path], typer.Option(help="COLMAP sparse model whose rig sensor poses to update (backed up first)")] = None,
     truth: Annotated[Optional[Path], typer.Option(help="calibration.json with true poses: print the errors against it")] = None,

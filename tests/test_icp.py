@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rigcal import evaluate, poses
-from rigcal.rig import Dataset, Intrinsics
+from rigcal.rig import Dataset, Intrinsics, Rig
 from rigcal.stages import StageContext, available_stages
 from rigcal.unproject import CameraPoints
 from rigcal_icp import IcpConfig, IcpStage
@@ -281,6 +281,104 @@ def test_graph_unobserved_offset_does_not_leak_when_the_pair_turns_together():
     unseen = turn[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # the edge's blind direction, turned back with the pair
     left = result.poses[c][:3, 3] - truth[c][:3, 3]
     assert np.linalg.norm(left - (left @ unseen) * unseen) < 1e-5  # ... nor into any seen direction
+
+
+def _corridor_graph(rng, n=6):
+    """Cameras on both sides of a corridor along z, each looking across it, every one off by its own yaw
+    (3°) and horizontal position (10 cm) about its own centre, the reference too (as an ArUco calibration
+    leaves them after the ground stage). Exact edges: along each side they see everything; across the
+    corridor they cannot see the cross-corridor offset (world x), so the far side's x is tied to the
+    reference by nothing but the initial calibration."""
+    names = [f"c{k}" for k in range(n)]
+    truth, initial = {}, {}
+    for k, name in enumerate(names):
+        side = -1.0 if k % 2 == 0 else 1.0
+        look = poses.so3_exp([0.0, side * np.pi / 2, 0.0]) @ poses.so3_exp([-0.6, 0.0, 0.0])
+        truth[name] = poses.make_pose(look, [0.95 * side, 2.0, 1.3 + 2.3 * k])
+        off = np.radians(3.0) * rng.normal()
+        initial[name] = poses.make_pose(poses.so3_exp([0.0, off, 0.0]) @ look, truth[name][:3, 3] + 0.1 * rng.normal(size=3) * [1, 0, 1])
+    full = np.diag([1e6, 1e6, 1e6, 1e5, 1e5, 1e5])
+    across = full.copy()
+    across[3, 3] = 0.0
+    edges = []
+    for i, a in enumerate(names):
+        for j in (i + 1, i + 2):
+            if j < n:
+                b = names[j]
+                centre = 0.5 * (truth[a][:3, 3] + truth[b][:3, 3]) * [1, 0, 1]
+                edges.append(Edge(a, b, poses.invert(truth[b]) @ truth[a], full if j == i + 2 else across, centre, truth[b]))
+    return names, truth, initial, edges
+
+
+def test_graph_unobserved_offset_rests_on_the_initial_calibration_of_the_whole_rig():
+    """The far side's cross-corridor offset, which no edge sees, is where the initial calibration of all the
+    cameras puts it (the reference's yaw error no longer carried out along the corridor), within the std the
+    graph reports; the reference stays exactly where it was and the seen directions stay exact."""
+    from rigcal_icp.posegraph import Priors
+
+    config = GraphConfig(prior_weight=0.0, consistency_test=False)
+    priors = Priors(initial_std=(np.radians(3.0), 0.1))
+    errors, held, std, tied = [], [], [], []
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        names, truth, initial, edges = _corridor_graph(rng)
+        ref, far = names[0], names[1::2]
+        prior = solve(initial, ref, edges, config, priors)
+        for result, out in ((prior, errors), (solve(initial, ref, edges, config), held)):
+            assert np.array_equal(result.poses[ref], initial[ref])
+            carry = truth[ref] @ poses.invert(result.poses[ref])
+            err = {n: (carry @ result.poses[n])[:3, 3] - truth[n][:3, 3] for n in names}
+            assert max(_rotation_deg(carry @ result.poses[n], truth[n]) for n in names) < 5e-3  # the edges: 0.06° std
+            for n in names[1:]:
+                assert np.linalg.norm(err[n][1:]) < 2e-3  # seen directions exact
+            assert max(abs(err[n][0]) for n in names[2::2]) < 2e-3  # the reference's side is tied to it
+            out.append([err[n][0] for n in far])
+        std.append([np.sqrt(prior.covariance[n][3, 3]) for n in far])
+        tied.append([np.sqrt(prior.tied[n][3, 3]) for n in far])
+    rms, rms_held = np.sqrt(np.mean(np.square(errors))), np.sqrt(np.mean(np.square(held)))
+    assert rms < 0.1 and rms_held > 1.5 * rms  # 8.6 cm, against 15 cm held by the reference's yaw alone
+    assert 0.7 < rms / np.mean(std) < 1.3  # the reported std is the scatter
+    assert np.min(tied) > 1.0  # and what the edges alone tie is flagged
+
+
+def test_carry_jacobian_is_how_an_update_moves_the_cameras_once_carried_back():
+    """The linear map the reported covariance goes through, against finite differences of solving, moving
+    and carrying back, at a state whose reference is off its initial yaw and position."""
+    from rigcal_icp.posegraph import Priors, carry_back, carry_jacobian
+
+    rng = np.random.default_rng(5)
+    names, truth, initial, edges = _corridor_graph(rng)
+    problem = _Problem(initial, names[0], edges, GraphConfig(), Priors(initial_std=(0.05, 0.1)))
+    state = {n: poses.make_pose(poses.so3_exp([0.0, 0.04, 0.0]), [0.2, 0.0, -0.3]) @ p for n, p in truth.items()}
+    jac = carry_jacobian(state, problem)
+
+    def carried(s):
+        back = carry_back(s[names[0]], initial[names[0]])
+        return {n: back @ p for n, p in s.items()}
+
+    base = carried(state)
+    for _ in range(5):
+        delta = 1e-6 * rng.normal(size=problem.size)
+        moved = carried(problem.moved(state, delta))
+        numeric = np.concatenate(
+            [np.r_[poses.so3_log(moved[n][:3, :3] @ base[n][:3, :3].T), moved[n][:3, 3] - base[n][:3, 3]] for n in problem.free]
+        )
+        np.testing.assert_allclose(numeric, jac @ delta, rtol=0, atol=1e-10)  # second order: 1e-12 × 10 m
+
+
+def test_carry_back_restores_heading_and_position_and_keeps_levelling():
+    from rigcal_icp.posegraph import carry_back
+
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        start = _random_pose(rng, 60.0, 3.0)
+        turn = poses.make_pose(poses.so3_exp([0.0, rng.uniform(-0.5, 0.5), 0.0]), rng.normal(size=3) * [1, 0, 1])
+        moved = turn @ start
+        back = carry_back(moved, start)
+        np.testing.assert_allclose(back @ moved, start, atol=1e-12)
+        other = _random_pose(rng, 60.0, 3.0)
+        carried = back @ other
+        assert np.isclose(carried[1, 3], other[1, 3]) and np.isclose(poses.up_in_camera(carried) @ poses.up_in_camera(other), 1.0)
 
 
 def test_surprise_measures_a_move_against_the_previous_uncertainty():
@@ -726,7 +824,26 @@ def test_isolated_camera_is_warned_and_left_alone():
     assert np.array_equal(ctx.rig.world_from_camera["cam2"], far)
     assert any("cam2" in w.message and "cam2" in w.cameras for w in ctx.warnings if w.stage == "icp")
     assert "icp_no_overlap" in ctx.flags["cam2"] and "cam2" in report.failed
-    assert _worst_of(ctx, scene, exclude="cam2") < 0.1
+    # The others come out as they do from the same rig without it (to 1e-9), within their reported std.
+    from rigcal_ground import GroundStage
+
+    keep = [n for n in scene.initial.names if n != "cam2"]
+    alone = StageContext(
+        Dataset(
+            Rig({n: scene.initial.sensors[n] for n in keep}, {n: scene.initial.world_from_camera[n] for n in keep}, scene.initial.reference),
+            {n: scene.observations[n] for n in keep},
+            Path("synthetic"),
+        )
+    )
+    GroundStage().run(alone, GroundStage.Config())
+    IcpStage().run(alone, IcpConfig())
+    for n in keep:
+        np.testing.assert_allclose(ctx.rig.world_from_camera[n], alone.rig.world_from_camera[n], atol=1e-9, err_msg=n)
+    errors = evaluate.axis_errors(ctx.rig, scene.truth)
+    for n in keep[1:]:
+        std = np.r_[ctx.uncertainty[n]["rotation_deg"], ctx.uncertainty[n]["translation_mm"]]
+        assert np.all(np.abs(errors[n]) <= 3.0 * std), (n, np.round(np.abs(errors[n]) / std, 2))
+    assert _worst_of(ctx, scene, exclude="cam2") < 0.2  # yaw is known to 0.8° here (480x270, one frame)
 
 
 def _worst_of(ctx, scene, exclude):

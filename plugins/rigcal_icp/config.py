@@ -91,8 +91,18 @@ class CoarseConfig(_Strict):
     """KISS-ICP point-to-point alignment on a coarse grid, to reach the fine stage's basin."""
 
     enabled: bool = Field(True, description="run the coarse stage before the fine one")
-    initial_rotation_deg: float = Field(3.0, gt=0, description="per-camera rotation uncertainty of the initial calibration, degrees")
-    initial_translation_m: float = Field(0.10, gt=0, description="per-camera translation uncertainty of the initial calibration, metres")
+    initial_rotation_deg: float = Field(
+        3.0,
+        gt=0,
+        description="per-camera rotation uncertainty of the initial calibration, degrees; also the pose graph's prior on "
+        "every camera's yaw (the reference's too)",
+    )
+    initial_translation_m: float = Field(
+        0.10,
+        gt=0,
+        description="per-camera translation uncertainty of the initial calibration, metres; also the pose graph's prior on "
+        "every camera's horizontal position",
+    )
     voxel_sizes: list[float] = Field(
         [0.20, 0.10], min_length=1, description="map voxel sizes of the successive coarse passes, metres (KISS searches the 27 neighbouring voxels)"
     )
@@ -221,7 +231,9 @@ class GraphConfig(_Strict):
     reference: Literal["fixed", "gauge"] = Field(
         "fixed",
         description="'fixed': the reference camera does not move; 'gauge': only its yaw and horizontal position are held "
-        "(the true gauge), its pitch, roll and height are refined under the same priors as every camera",
+        "(the true gauge), its pitch, roll and height are refined under the same priors as every camera; in both, the "
+        "rig is solved with every camera's yaw and horizontal position under the initial calibration's prior and then "
+        "carried back onto the reference",
     )
     consistency_test: bool = Field(
         True, description="remove edges inconsistent (99.9 % innovation test) with what the other edges predict, worst first"
@@ -230,7 +242,10 @@ class GraphConfig(_Strict):
     robust_scale: float = Field(2.0, gt=0, description="kernel scale, in whitened units per observable degree of freedom")
     max_iterations: int = Field(50, ge=1, description="Gauss-Newton / IRLS iterations")
     unobserved_rotation_deg: float = Field(
-        20.0, gt=0, description="weak prior keeping a direction no edge observes where it is (std, degrees)"
+        20.0,
+        gt=0,
+        description="fixed damping of every camera's update (not a cost term): bounds the std reported along a direction "
+        "neither the edges nor the priors observe (std, degrees)",
     )
     unobserved_translation_m: float = Field(2.0, gt=0, description="same, for translation (std, metres)")
     solve_max_std_mm: float = Field(

@@ -42,10 +42,17 @@ least squares and IRLS with a Cauchy (or Huber) weight on each edge's
 whitened residual per observable degree of freedom, so one bad edge in a loop
 is removed or down-weighted rather than shared out.
 The pitch/roll prior (and a height prior, both scaled by ``prior_weight``)
-keeps each camera's levelling where the ground stage put it. Directions the
-whole graph knows worse than ``solve_max_std_mm`` are not moved at all
-(truncated eigen-solve), and a fixed weak damping bounds their reported
-uncertainty, so they are flagged rather than invented.
+keeps each camera's levelling where the ground stage put it. Each camera's
+yaw and horizontal position, the reference's too, have the initial
+calibration's accuracy as a prior (:class:`Priors`): the graph is solved for
+the whole rig and then carried back onto the reference (:func:`carry_back`),
+so the reference stays where it was and a direction no edge observes rests on
+the initial calibration of all the cameras rather than on the reference's
+alone (whose own yaw error, held, reaches a camera 10 m away as half a metre).
+Directions the whole graph knows worse than ``solve_max_std_mm`` are not moved
+at all (truncated eigen-solve), and a fixed weak damping bounds their reported
+uncertainty; what the edges alone tie to the reference (``GraphResult.tied``)
+decides which directions are flagged.
 """
 
 from __future__ import annotations
@@ -63,7 +70,28 @@ from .correction import log_about
 UP = np.array([0.0, 1.0, 0.0])
 LENGTH_SCALE_M = 1.0  # metres per radian when comparing rotation and translation directions
 _AXES = np.eye(6)  # rows select components of a node update [r, t]
-ANCHOR_INFO = 1e12  # gauge mode: the reference's yaw and horizontal position, held at their initial values
+ANCHOR_INFO = 1e12  # what the reference holds: all of it ('fixed'), or its yaw and XZ with no initial prior ('gauge')
+YAW_XZ = [1, 3, 5]  # ry, tx, tz: what only the edges and the initial calibration know
+
+
+@dataclass(frozen=True)
+class Priors:
+    """What the graph knows of each camera besides the edges.
+
+    ``levelling_scale`` scales the pitch/roll/height prior per camera (default
+    1; 0 for a camera the ground stage could not level). ``initial_std``
+    (radians, metres) is the initial calibration's per-camera accuracy in yaw
+    and horizontal position, the reference's too: every camera gets that prior
+    and the solved rig is carried back onto the reference afterwards. ``None``
+    holds the reference's yaw and position exactly instead, and leaves a
+    direction no edge observes where each camera's own initial pose put it in
+    the world, which carries the reference's own initial yaw error out to every
+    camera whose position along it no edge ties (6-camera corridor from
+    3°/10 cm: 640 mm at 8 m).
+    """
+
+    levelling_scale: dict[str, float] = field(default_factory=dict)
+    initial_std: tuple[float, float] | None = None
 
 
 @dataclass
@@ -95,6 +123,7 @@ class GraphResult:
     joint: dict = field(default_factory=dict, repr=False)  # (m, n) → 6×6 cross-covariance of solved nodes
     rejected: list[int] = field(default_factory=list)  # edges the consistency test removed (indices into ``edges``)
     innovation: list[float] = field(default_factory=list)  # per edge: χ² against the rest of the graph / its 99.9 % quantile
+    tied: dict = field(default_factory=dict, repr=False)  # per solved node: ``covariance`` without the initial calibration's prior
 
 
 def connected_to(reference: str, names: list[str], edges: list[Edge]) -> set[str]:
@@ -121,6 +150,24 @@ def _jl_inv(phi: np.ndarray) -> np.ndarray:
         return np.eye(3) - 0.5 * k + k @ k / 12.0
     coef = 1.0 / theta**2 - (1.0 + np.cos(theta)) / (2.0 * theta * np.sin(theta))
     return np.eye(3) - 0.5 * k + coef * k @ k
+
+
+def _yaw_xz(pose: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """A camera's yaw and horizontal position against ``start``."""
+    rot = poses.so3_log(pose[:3, :3] @ start[:3, :3].T)
+    return np.array([rot[1], pose[0, 3] - start[0, 3], pose[2, 3] - start[2, 3]])
+
+
+def carry_back(moved: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The turn about world +Y and horizontal shift (``world_from_world``) that brings ``moved``'s heading and
+    horizontal position back to ``start``'s; it keeps every camera's levelling and height."""
+    m = start[:3, :3] @ moved[:3, :3].T
+    psi = np.arctan2(m[0, 2] - m[2, 0], m[0, 0] + m[2, 2])
+    out = np.eye(4)
+    out[:3, :3] = poses.so3_exp(np.array([0.0, psi, 0.0]))
+    shift = start[:3, 3] - out[:3, :3] @ moved[:3, 3]
+    out[[0, 2], 3] = shift[[0, 2]]
+    return out
 
 
 def _update(pose: np.ndarray, xi: np.ndarray) -> np.ndarray:
@@ -189,13 +236,12 @@ class _Problem:
     The priors refer to ``initial``; cameras not connected to ``reference`` are left out.
     """
 
-    def __init__(self, initial, reference, edges, config: GraphConfig, prior_scale=None):
+    def __init__(self, initial, reference, edges, config: GraphConfig, priors: Priors | None = None):
         names = list(initial)
         reach = connected_to(reference, names, edges)
-        gauge = config.reference == "gauge"
         self.initial, self.reference, self.config = initial, reference, config
         self.names = names
-        self.free = [n for n in names if n in reach and (gauge or n != reference)]
+        self.free = [n for n in names if n in reach]  # the reference too: held by its priors, carried back after
         self.unconnected = [n for n in names if n not in reach]
         self.used_index = [k for k, e in enumerate(edges) if e.source in reach and e.target in reach]
         self.used = [edges[k] for k in self.used_index]
@@ -205,7 +251,10 @@ class _Problem:
         tilt_var, _, height_var = config.levelling_variance
         self.prior_info = config.prior_weight / tilt_var
         self.height_info = config.prior_weight / height_var
-        self.prior_scale = prior_scale or {}
+        priors = priors or Priors()
+        self.prior_scale = priors.levelling_scale
+        std = priors.initial_std
+        self.initial_info = None if std is None else np.array([std[0] ** -2, std[1] ** -2, std[1] ** -2])
         self.stay = np.r_[
             np.full(3, 1.0 / np.radians(config.unobserved_rotation_deg) ** 2), np.full(3, 1.0 / config.unobserved_translation_m**2)
         ]
@@ -226,8 +275,9 @@ class _Problem:
     def linearise(self, state: dict[str, np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         return [edge_jacobians(e, state[e.source], state[e.target]) for e in self.used]
 
-    def system(self, state, weights, terms=None):
-        """``(A, g, cost)`` at ``state``; ``terms`` from :meth:`linearise` (computed when not given)."""
+    def system(self, state, weights, terms=None, initial_prior=True):
+        """``(A, g, cost)`` at ``state``; ``terms`` from :meth:`linearise` (computed when not given).
+        ``initial_prior=False``: what the edges and the levelling alone know, the reference's yaw and XZ held."""
         a = np.zeros((self.size, self.size))
         g = np.zeros(self.size)
         cost = 0.0
@@ -241,10 +291,10 @@ class _Problem:
                     a[ca : ca + 6, cb : cb + 6] += ja.T @ info @ jb
         for n in self.free:
             c = self.col[n]
-            for info, r, jac in self._priors(n, state[n]):
-                cost += info * float(r @ r)
-                g[c : c + 6] += info * jac.T @ r
-                a[c : c + 6, c : c + 6] += info * jac.T @ jac
+            for info, r, jac in self._priors(n, state[n], initial_prior):
+                cost += float(np.sum(info * r * r))
+                g[c : c + 6] += jac.T @ (info * r)
+                a[c : c + 6, c : c + 6] += jac.T @ (np.reshape(info, (-1, 1)) * jac)
             # Fixed damping, not a cost term: it stops steps along directions no
             # edge observes (their gradient is exactly zero) without biasing the
             # solution along the observed ones, and bounds their covariance.
@@ -258,26 +308,28 @@ class _Problem:
             r = edge_residual(e, state[e.source], state[e.target])
             total += w * float(r @ e.information @ r)
         for n in self.free:
-            total += sum(info * float(r @ r) for info, r, _ in self._priors(n, state[n]))
+            total += sum(float(np.sum(info * r * r)) for info, r, _ in self._priors(n, state[n]))
         return total
 
-    def _priors(self, name: str, pose: np.ndarray) -> list[tuple[float, np.ndarray, np.ndarray]]:
-        """(information, residual, Jacobian w.r.t. the node update) of each prior on one camera:
-        its pitch/roll and height (scaled per camera), and in gauge mode the reference's yaw and XZ."""
+    def _priors(self, name: str, pose: np.ndarray, initial_prior: bool = True) -> list[tuple[np.ndarray | float, np.ndarray, np.ndarray]]:
+        """(information, residual, Jacobian w.r.t. the node update) of each prior on one camera: its
+        pitch/roll and height (scaled per camera; held exactly for a 'fixed' reference), and its yaw and
+        horizontal position (the initial calibration's accuracy; held exactly for the reference without one)."""
         out = []
-        p_info = self.prior_info * self.prior_scale.get(name, 1.0)
-        if p_info > 0:
-            out.append((p_info, *tilt_residual(pose, self.initial[name])))
-            out.append((self.height_info * p_info / self.prior_info, np.array([pose[1, 3] - self.initial[name][1, 3]]), _AXES[[4]]))
-        if name == self.reference:
-            out.append((ANCHOR_INFO, self._anchor(pose), _AXES[[1, 3, 5]]))
+        start = self.initial[name]
+        tilt, tilt_jac = tilt_residual(pose, start)
+        height, height_jac = np.array([pose[1, 3] - start[1, 3]]), _AXES[[4]]
+        if name == self.reference and self.config.reference == "fixed":
+            out += [(ANCHOR_INFO, tilt, tilt_jac), (ANCHOR_INFO, height, height_jac)]
+        else:
+            scale = self.prior_scale.get(name, 1.0)
+            if self.prior_info * scale > 0:
+                out += [(self.prior_info * scale, tilt, tilt_jac), (self.height_info * scale, height, height_jac)]
+        if self.initial_info is not None and initial_prior:
+            out.append((self.initial_info, _yaw_xz(pose, start), _AXES[YAW_XZ]))
+        elif name == self.reference:
+            out.append((ANCHOR_INFO, _yaw_xz(pose, start), _AXES[YAW_XZ]))
         return out
-
-    def _anchor(self, pose: np.ndarray) -> np.ndarray:
-        """The reference's yaw and horizontal position against its initial pose (gauge mode)."""
-        start = self.initial[self.reference]
-        rot = poses.so3_log(pose[:3, :3] @ start[:3, :3].T)
-        return np.array([rot[1], pose[0, 3] - start[0, 3], pose[2, 3] - start[2, 3]])
 
     def step(self, a: np.ndarray, g: np.ndarray, lam: float = 0.0) -> np.ndarray:
         """Damped Gauss-Newton step. Directions the whole graph knows worse than
@@ -329,14 +381,14 @@ def _solve(
     reference: str,
     edges: list[Edge],
     config: GraphConfig,
-    prior_scale: dict[str, float] | None = None,
+    priors: Priors | None = None,
     start: dict[str, np.ndarray] | None = None,
 ) -> GraphResult:
     """One robust solve. The priors refer to ``initial``; iterations start from ``start`` (default: ``initial``)."""
-    problem = _Problem(initial, reference, edges, config, prior_scale)
+    problem = _Problem(initial, reference, edges, config, priors)
     free, col = problem.free, problem.col
     x = {n: np.array(p, dtype=float) for n, p in (start or initial).items()}
-    if not free:
+    if not problem.used:
         return GraphResult(x, {}, [1.0] * len(edges), [0.0] * len(edges), [], problem.unconnected, 0, True)
 
     weights = [1.0] * len(problem.used)
@@ -369,14 +421,57 @@ def _solve(
     if config.robust != "none":
         weights = [_robust_weight(config.robust, c, config.robust_scale) for c in problem.chis(x)]
     a, _, cost = problem.system(x, weights)
-    cov_all = np.linalg.inv(a)
-    covariance = {n: cov_all[col[n] : col[n] + 6, col[n] : col[n] + 6] for n in free}
-    joint = {(m, n): cov_all[col[m] : col[m] + 6, col[n] : col[n] + 6] for m in free for n in free}
     edge_weights = [0.0] * len(edges)
     edge_chi = [float("nan")] * len(edges)
     for k, w, c in zip(problem.used_index, weights, problem.chis(x)):
         edge_weights[k], edge_chi[k] = w, c
-    return GraphResult(x, covariance, edge_weights, edge_chi, free, problem.unconnected, it, converged, cost, history, joint)
+    cov = _held_by_reference(np.linalg.inv(a), x, problem)
+    carry = carry_back(x[reference], initial[reference])
+    x = {n: carry @ p if n in col else p for n, p in x.items()}
+    solved = free
+    if config.reference == "fixed":
+        x[reference] = np.array(initial[reference], dtype=float)
+        solved = [n for n in free if n != reference]
+    covariance = {n: cov[col[n] : col[n] + 6, col[n] : col[n] + 6] for n in solved}
+    joint = {(m, n): cov[col[m] : col[m] + 6, col[n] : col[n] + 6] for m in solved for n in solved}
+    return GraphResult(x, covariance, edge_weights, edge_chi, solved, problem.unconnected, it, converged, cost, history, joint)
+
+
+def _tied(problem: _Problem, result: GraphResult) -> dict[str, np.ndarray]:
+    """Per solved camera, its covariance from the edges and the levelling alone, the reference's yaw and
+    horizontal position held: how well the edges tie it to the reference, without the initial calibration."""
+    if not result.solved:
+        return {}
+    weights = [result.edge_weights[k] for k in problem.used_index]
+    a, _, _ = problem.system(result.poses, weights, initial_prior=False)
+    cov = _held_by_reference(np.linalg.inv(a), result.poses, problem)
+    return {n: cov[problem.col[n] : problem.col[n] + 6, problem.col[n] : problem.col[n] + 6] for n in result.solved}
+
+
+def _held_by_reference(cov: np.ndarray, state: dict[str, np.ndarray], problem: _Problem) -> np.ndarray:
+    """The solved rig's covariance once it is carried back onto the reference (:func:`carry_jacobian`)."""
+    t = carry_jacobian(state, problem)
+    return t @ cov @ t.T
+
+
+def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem) -> np.ndarray:
+    """How the free cameras' updates at ``state`` move them once the rig is carried back onto the
+    reference (:func:`carry_back`): each camera's update less the turn about world +Y and horizontal shift
+    that undo the reference's, applied about the reference's centre (``x - L·P·x_ref``,
+    ``L = [[I, 0], [-[d]×, I]]``, ``P`` its yaw and XZ), in the world axes after the turn."""
+    ref, col = problem.reference, problem.col
+    held = np.zeros(6)
+    held[YAW_XZ] = 1.0
+    turn = np.kron(np.eye(2), carry_back(state[ref], problem.initial[ref])[:3, :3])
+    t = np.zeros((problem.size, problem.size))
+    origin = state[ref][:3, 3]
+    for n in problem.free:
+        c, r = col[n], col[ref]
+        t[c : c + 6, c : c + 6] = turn
+        lever = np.eye(6)
+        lever[3:, :3] = -poses.hat(state[n][:3, 3] - origin)
+        t[c : c + 6, r : r + 6] -= turn @ lever @ np.diag(held)
+    return t
 
 
 LEVELLED_AXES = np.array([0, 2, 4])  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
@@ -463,11 +558,11 @@ def innovation_without(
     initial: dict[str, np.ndarray],
     reference: str,
     config: GraphConfig,
-    prior_scale: dict[str, float] | None,
+    priors: Priors | None,
     start: dict[str, np.ndarray],
 ) -> float:
     """The edge's innovation (:func:`innovation_ratio`) against the graph of ``others`` solved from ``start``."""
-    rest = _solve(initial, reference, others, config, prior_scale, start)
+    rest = _solve(initial, reference, others, config, priors, start)
     r, ji, jj = edge_jacobians(edge, rest.poses[edge.source], rest.poses[edge.target])
     ends = [(n, j) for n, j in ((edge.source, ji), (edge.target, jj)) if n in rest.solved]
     spread = sum((ja @ rest.joint[(m, n)] @ jb.T for m, ja in ends for n, jb in ends), np.zeros((6, 6)))
@@ -479,7 +574,7 @@ def solve(
     reference: str,
     edges: list[Edge],
     config: GraphConfig,
-    prior_scale: dict[str, float] | None = None,
+    priors: Priors | None = None,
     start: dict[str, np.ndarray] | None = None,
 ) -> GraphResult:
     """Solve the graph; cameras not connected to ``reference`` stay as they were.
@@ -488,9 +583,8 @@ def solve(
     against the poses the other edges predict (an innovation test at 99.9 %,
     :meth:`_Problem.leave_one_out`); the most inconsistent one is removed and
     the test repeated, so a bad edge is cut out before it is averaged in. Then one robust (IRLS) solve.
-    ``prior_scale`` (default 1 for every camera) scales the pitch/roll prior
-    per camera, e.g. 0 for a camera the ground stage could not level. The
-    priors refer to ``initial``; the iterations start from ``start`` (default
+    ``priors`` (:class:`Priors`) scale the pitch/roll prior per camera and
+    give the initial calibration's accuracy. The priors refer to ``initial``; the iterations start from ``start`` (default
     ``initial``), e.g. the previous round's solution.
     """
     edges = [e if e.anchor is not None else replace(e, anchor=initial[e.target]) for e in edges]
@@ -500,8 +594,8 @@ def solve(
     quick = config.model_copy(update={"robust": "none", "max_iterations": 15})
     while config.consistency_test and len(active) > 1:
         kept = [edges[k] for k in active]
-        base = _solve(initial, reference, kept, quick, prior_scale, start)
-        problem = _Problem(initial, reference, kept, quick, prior_scale)
+        base = _solve(initial, reference, kept, quick, priors, start)
+        problem = _Problem(initial, reference, kept, quick, priors)
         for m, score in zip(problem.used_index, problem.leave_one_out(base.poses)):
             scores[active[m]] = score
         flagged = sorted((k for k in active if scores[k] > 1.0), key=lambda k: -scores[k])
@@ -514,7 +608,7 @@ def solve(
         for group in (near, flagged[len(near) :]):
             for k in group:
                 others = [edges[m] for m in active if m != k]
-                scores[k] = innovation_without(edges[k], others, initial, reference, quick, prior_scale, base.poses)
+                scores[k] = innovation_without(edges[k], others, initial, reference, quick, priors, base.poses)
             if any(scores[k] > 1.0 for k in group):
                 break
         worst = max(flagged, key=lambda k: scores[k])
@@ -522,7 +616,9 @@ def solve(
             break
         active.remove(worst)
         rejected.append(worst)
-    result = _solve(initial, reference, [edges[k] for k in active], config, prior_scale, start)
+    kept = [edges[k] for k in active]
+    result = _solve(initial, reference, kept, config, priors, start)
+    result.tied = _tied(_Problem(initial, reference, kept, config, priors), result)
     weights = [0.0] * len(edges)
     chis = [float("nan")] * len(edges)
     for k, w, c in zip(active, result.edge_weights, result.edge_chi2):

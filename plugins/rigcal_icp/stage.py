@@ -69,6 +69,7 @@ class IcpStage:
         rig = ctx.rig
         ground = dict(rig.world_from_camera)
         prior = {n: 0.0 if any(f in ctx.flags.get(n, []) for f in GROUND_FAILURE_FLAGS) else 1.0 for n in rig.names}
+        priors = posegraph.Priors(prior, (np.radians(config.coarse.initial_rotation_deg), config.coarse.initial_translation_m))
         # Round 1 registers the bands where the ground stage put the cameras; each later round builds
         # them again where the last pose graph put them and registers every pair once more, fine stage
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
@@ -85,7 +86,7 @@ class IcpStage:
             ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
             accepted = [o for o in outcomes if o.accepted]
             edges = [o.edge(measured_at[o.pair.source], measured_at[o.pair.target]) for o in accepted]
-            result = posegraph.solve(ground, rig.reference, edges, config.graph, prior_scale=prior, start=measured_at)
+            result = posegraph.solve(ground, rig.reference, edges, config.graph, priors, start=measured_at)
             if last is not None and self._unsettled(ctx, last[0], result, round_):
                 result, outcomes, accepted = last
                 break
@@ -292,16 +293,17 @@ class IcpStage:
                     "std_translation_mm": ctx.uncertainty[name]["translation_mm"],
                 }
             )
-            weak = [a for a, s in zip(("rx", "ry", "rz"), rot_std) if s > g.observed_max_rotation_deg]
-            weak += [a for a, s in zip(("tx", "ty", "tz"), trans_std) if s > g.observed_max_translation_mm]
+            tied = np.sqrt(np.clip(np.diag(result.tied[name]), 0.0, None))  # what the edges alone tie to the reference
+            weak = [a for a, s in zip(("rx", "ry", "rz"), np.degrees(tied[:3])) if s > g.observed_max_rotation_deg]
+            weak += [a for a, s in zip(("tx", "ty", "tz"), 1000.0 * tied[3:]) if s > g.observed_max_translation_mm]
             if weak:
                 entry["unobserved"] = weak
                 ctx.flag(name, "icp_partially_observed")
                 ctx.warn(
                     STAGE,
                     f"camera '{name}': the accepted edges do not tie its {', '.join(weak)} (world axes) to the reference "
-                    f"'{ctx.rig.reference}'; the pose graph made no correction they do not observe, so these stay as "
-                    "uncertain as the initial calibration",
+                    f"'{ctx.rig.reference}'; there the pose graph keeps to the initial calibration of the whole rig, so "
+                    "these stay about as uncertain as it",
                     name,
                 )
         for name in result.unconnected:
