@@ -285,7 +285,7 @@ def test_graph_unobserved_offset_does_not_leak_when_the_pair_turns_together():
 
 def _corridor_graph(rng, n=6):
     """Cameras on both sides of a corridor along z, each looking across it, every one off by its own yaw
-    (3°) and horizontal position (10 cm) about its own centre, the reference too (as an ArUco calibration
+    (3° std) and horizontal position (10 cm std) about its own centre, the reference too (as an ArUco calibration
     leaves them after the ground stage). Exact edges: along each side they see everything; across the
     corridor they cannot see the cross-corridor offset (world x), so the far side's x is tied to the
     reference by nothing but the initial calibration."""
@@ -336,7 +336,7 @@ def test_graph_unobserved_offset_rests_on_the_initial_calibration_of_the_whole_r
         std.append([np.sqrt(prior.covariance[n][3, 3]) for n in far])
         tied.append([np.sqrt(prior.tied[n][3, 3]) for n in far])
     rms, rms_held = np.sqrt(np.mean(np.square(errors))), np.sqrt(np.mean(np.square(held)))
-    assert rms < 0.1 and rms_held > 1.5 * rms  # 8.6 cm, against 15 cm held by the reference's yaw alone
+    assert rms < 0.1 and rms_held > 1.5 * rms  # 7.5 cm, against 14 cm held by the reference's yaw alone
     assert 0.7 < rms / np.mean(std) < 1.3  # the reported std is the scatter
     assert np.min(tied) > 1.0  # and what the edges alone tie is flagged
 
