@@ -71,7 +71,8 @@ UP = np.array([0.0, 1.0, 0.0])
 LENGTH_SCALE_M = 1.0  # metres per radian when comparing rotation and translation directions
 _AXES = np.eye(6)  # rows select components of a node update [r, t]
 ANCHOR_INFO = 1e12  # what the reference holds: all of it ('fixed'), or its yaw and XZ with no initial prior ('gauge')
-YAW_XZ = [1, 3, 5]  # ry, tx, tz: what only the edges and the initial calibration know
+LEVELLED_AXES = np.array([0, 2, 4])  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
+YAW_XZ = np.array([1, 3, 5])  # ry, tx, tz: what only the edges and the initial calibration know
 
 
 @dataclass(frozen=True)
@@ -460,8 +461,8 @@ def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem) -> np.ndarra
     that undo the reference's, applied about the reference's centre (``x - L·P·x_ref``,
     ``L = [[I, 0], [-[d]×, I]]``, ``P`` its yaw and XZ), in the world axes after the turn."""
     ref, col = problem.reference, problem.col
-    held = np.zeros(6)
-    held[YAW_XZ] = 1.0
+    held = np.zeros((6, 6))
+    held[YAW_XZ, YAW_XZ] = 1.0  # P
     turn = np.kron(np.eye(2), carry_back(state[ref], problem.initial[ref])[:3, :3])
     t = np.zeros((problem.size, problem.size))
     origin = state[ref][:3, 3]
@@ -470,11 +471,8 @@ def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem) -> np.ndarra
         t[c : c + 6, c : c + 6] = turn
         lever = np.eye(6)
         lever[3:, :3] = -poses.hat(state[n][:3, 3] - origin)
-        t[c : c + 6, r : r + 6] -= turn @ lever @ np.diag(held)
+        t[c : c + 6, r : r + 6] -= turn @ lever @ held
     return t
-
-
-LEVELLED_AXES = np.array([0, 2, 4])  # rx, rz, ty of the [r, t] tangent: what the ground stage levels
 
 
 def relative_covariance(result: GraphResult, reference: str, levelling: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
