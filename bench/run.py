@@ -52,6 +52,7 @@ class Case:
     from_truth: bool = False
     recipe: bool = False
     real: str | None = None  # name of a real data set
+    stated: bool = False  # tell rigcal the initial calibration's accuracy (--initial-rotation/--initial-translation)
     group: str = "accuracy"
     results: dict = field(default_factory=dict)
 
@@ -79,6 +80,10 @@ def accuracy_cases(quick: bool) -> list[Case]:
               for scene, label in (("furnished", "furnished"), ("bare", "bare room")) for seed in (2, 3)),
             Case("corridor, realistic, GICP", scene="corridor", method="gicp"),
             Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
+            # The user tells rigcal how good the initial calibration is (the default is ArUco's worst case, 3°/10 cm).
+            Case("furnished, realistic, 1°/2.5 cm, accuracy stated", from_truth=True, stated=True),
+            Case("bare room, realistic, 1°/2.5 cm, accuracy stated", scene="bare", from_truth=True, stated=True),
+            Case("corridor (6 cameras), realistic, 1°/2.5 cm, accuracy stated", scene="corridor", from_truth=True, stated=True),
         ]
     return cases
 
@@ -191,6 +196,8 @@ def timed(cmd: list[str], output: Path) -> dict:
 def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
     files = prepare(case, workdir, realdata)
     base = RIGCAL + ["refine", str(files["depth"]), "--icp-method", case.method, "-q"]
+    if case.stated:
+        base += ["--initial-rotation", str(case.init_rotation), "--initial-translation", str(case.init_translation)]
     calibration = workdir / "rigcal" / "calibration.json"
     run = timed(base + ["-o", str(workdir / "rigcal")], calibration)
     if run["returncode"] != 0:
@@ -426,7 +433,8 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
              "the cameras were levelled on, so they cannot see it. The levelling errors every camera (the reference too) had:", "",
              "| noise | cameras | tilt rms per axis | height rms |", "|---|---|---|---|"]
     for noise in dict.fromkeys(c.noise for c in synthetic):
-        runs = [c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and "levelling" in c.results["rigcal"]]
+        # (a case run again with the accuracy stated has the same scene and the same ground stage: counted once)
+        runs = [c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and not c.stated and "levelling" in c.results["rigcal"]]
         tilt = np.array([v for r in runs for v in r["tilt_deg"]])
         height = np.array([v for r in runs for v in r["height_mm"]])
         if len(tilt):  # a tilt's two axes share its square
@@ -435,7 +443,8 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
 
 
 def _find(cases: list[Case], **attrs) -> Case | None:
-    """The accuracy case with these attributes that ran (None if it did not)."""
+    """The accuracy case with these attributes that ran (None if it did not); at the default accuracy unless told."""
+    attrs.setdefault("stated", False)
     for c in cases:
         if c.group == "accuracy" and all(getattr(c, k) == v for k, v in attrs.items()) and "translation_mm" in c.results.get("rigcal", {}):
             return c
@@ -522,7 +531,7 @@ def render_targets(cases: list[Case]) -> list[str]:
                         f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}°, height {r['height_mm']:.1f} mm (the *realistic without the static",
                         f"  bias* row): the bias accounts for the gravity and height errors and {share:.0%} of the relative translation",
                         "  error; the rest comes from the other parts of the noise model."]
-    drawn = [c for c in cases if c.group == "accuracy" and c.noise == "realistic" and c.init_rotation == 1.0 and c.real is None
+    drawn = [c for c in cases if c.group == "accuracy" and c.noise == "realistic" and c.init_rotation == 1.0 and c.real is None and not c.stated
              and c.scene in ("furnished", "bare") and c.method == "point_to_plane" and "translation_mm" in c.results.get("rigcal", {})
              and c.results.get("from_truth")]
     if len(drawn) > 2:
@@ -535,6 +544,18 @@ def render_targets(cases: list[Case]) -> list[str]:
             f"{min(r['rotation_deg'] for r in truths):.3f}–{max(r['rotation_deg'] for r in truths):.3f}° / "
             f"{min(r['translation_mm'] for r in truths):.1f}–{max(r['translation_mm'] for r in truths):.1f} mm."]
     nyu = next((c for c in cases if c.real == "nyu_diningroom" and "translation_mm" in c.results.get("rigcal", {})), None)
+    by_name = {c.name: c for c in cases}
+    stated = []
+    for c in cases:
+        plain = by_name.get(c.name.replace(", accuracy stated", ""))  # the same scene, the default accuracy
+        if c.stated and plain and "translation_mm" in c.results.get("rigcal", {}) and "translation_mm" in plain.results.get("rigcal", {}):
+            stated.append(f"{plain.name}: {plain.results['rigcal']['rotation_deg']:.3f}° / {plain.results['rigcal']['translation_mm']:.1f} mm → "
+                          f"{c.results['rigcal']['rotation_deg']:.3f}° / {c.results['rigcal']['translation_mm']:.1f} mm")
+    told = ["- **Telling rigcal how good the initial calibration is** (the *accuracy stated* rows pass",
+            "  `--initial-rotation 1 --initial-translation 0.025` for the 1°/2.5 cm scenes instead of the default, ArUco's",
+            "  worst case of 3° / 0.10 m): the pose graph's prior on every camera's yaw and horizontal position is then",
+            "  as tight as the calibration really is, which matters where the edges see little. "
+            + "; ".join(stated) + "."] if stated else []
     nyu_now = f", {nyu.results['rigcal']['rotation_deg']:.1f}° / {nyu.results['rigcal']['translation_mm']:.0f} mm now" if nyu else ""
     lines += ["", "What limits the targets that are not met:", "",
               "- **Realistic-noise accuracy (0.05° / 6 mm, gravity 0.05°)**: the synthetic stereo model's static disparity",
@@ -565,6 +586,7 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  error (at b7ce880: seed 2 118 mm along the corridor against a reported std of 87 mm, seed 3 the far",
               "  side's yaw 0.56° off against 0.47°). Holding the reference's initial pose alone instead, as before",
               "  b7ce880, carried its 3° out to 0.17 and 0.67 m at the far end of the 12 m corridor (seeds 2 and 4).",
+              *told,
               "- **Real frames (1° / 40 mm)**: the data sets' own poses disagree with their depth by 1.1° / 2.1° (see",
               "  above); SUN3D's frames 116 and 422 overlap the first three too little (fitness below 0.15) to be tied to",
               "  the reference, and are reported and left as the ground stage put them. NYU's result depends on which",
@@ -628,6 +650,10 @@ def main() -> int:
             case = known.get(c["name"]) or Case(c["name"], group=c["group"])
             case.results = {k: v for k, v in c.items() if k not in ("name", "group")}
             cases.append(case)
+        for name in args.rerun:  # a case added since: after the last case of its group
+            if name not in {c.name for c in cases}:
+                group = [k for k, c in enumerate(cases) if c.group == known[name].group]
+                cases.insert(group[-1] + 1 if group else len(cases), known[name])
         for i, case in enumerate(c for c in cases if c.name in args.rerun):
             print(f"[rerun {i + 1}/{len(args.rerun)}] {case.name} …", flush=True)
             case.results = {}
