@@ -755,6 +755,26 @@ def test_stage_noise_free_small(noise_free_small):
     assert report.summary["pairs_accepted"] >= 4
 
 
+def test_stage_in_gauge_mode_holds_the_reference_yaw_and_position_only(noise_free_small):
+    """'gauge': the reference keeps its yaw and horizontal position and refines its levelling with the rest;
+    the rig comes out as with the reference fixed, and the reference reports the levelling it solved."""
+    from rigcal_icp.posegraph import carry_back
+
+    scene, levelled = noise_free_small
+    fixed, gauge = levelled(), levelled()
+    start = gauge.rig.world_from_camera[gauge.rig.reference].copy()
+    IcpStage().run(fixed, IcpConfig())
+    IcpStage().run(gauge, IcpConfig.model_validate({"graph": {"reference": "gauge"}}))
+    ref = gauge.rig.world_from_camera[gauge.rig.reference]
+    np.testing.assert_allclose(carry_back(ref, start), np.eye(4), atol=1e-12)  # yaw and XZ held
+    assert _worst(gauge, scene).rotation_deg < 0.06 and _worst(gauge, scene).translation_mm < 4.0
+    for n in scene.truth.names:
+        assert _rotation_deg(gauge.rig.world_from_camera[n], fixed.rig.world_from_camera[n]) < 0.01, n
+    std = gauge.uncertainty[gauge.rig.reference]
+    assert std["rotation_deg"][1] == 0.0 and std["translation_mm"][0] == std["translation_mm"][2] == 0.0
+    assert std["rotation_deg"][0] > 0.0 and std["translation_mm"][1] > 0.0  # its levelling, as solved
+
+
 @pytest.mark.parametrize("rot, trans", [(1.0, 0.025), (3.0, 0.10)])
 def test_stage_hd720_noise_free_meets_the_target(rot, trans):
     scene, ctx = _scene(scene="noise-free", frames=1, init_rotation_deg=rot, init_translation_m=trans)

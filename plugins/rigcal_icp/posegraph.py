@@ -523,12 +523,16 @@ CHI2_999 = {1: 10.83, 2: 13.82, 3: 16.27, 4: 18.47, 5: 20.52, 6: 22.46}
 
 def surprise(previous: GraphResult, poses_now: dict[str, np.ndarray]) -> dict[str, float]:
     """Per camera solved in ``previous``: how far ``poses_now`` moved it, as χ² against ``previous``'s
-    covariance over the 99.9 % quantile (> 1: beyond what ``previous`` left uncertain)."""
+    covariance over the 99.9 % quantile (> 1: beyond what ``previous`` left uncertain). Directions the
+    covariance holds exactly (a 'gauge' reference's yaw and XZ, which the carry back restores) are left out."""
     out = {}
     for name in previous.solved:
         before, after = previous.poses[name], poses_now[name]
         delta = np.r_[poses.so3_log(after[:3, :3] @ before[:3, :3].T), after[:3, 3] - before[:3, 3]]
-        out[name] = float(delta @ np.linalg.solve(previous.covariance[name], delta)) / CHI2_999[6]
+        w, v = np.linalg.eigh(previous.covariance[name])
+        kept = w > 1e-12 * max(w.max(), 1e-300)
+        along = v[:, kept].T @ delta
+        out[name] = float(np.sum(along * along / w[kept])) / CHI2_999[int(kept.sum())]
     return out
 
 
