@@ -341,6 +341,23 @@ def test_graph_unobserved_offset_rests_on_the_initial_calibration_of_the_whole_r
     assert np.min(tied) > 1.0  # and what the edges alone tie is flagged
 
 
+@pytest.mark.parametrize("reference", ["fixed", "gauge"])
+def test_tied_is_relative_to_the_reference_on_every_axis(reference):
+    """What the edges tie is taken relative to the reference on all six axes: in 'gauge' mode with no levelling
+    prior the rig's own tilt is free (bounded only by the damping), yet exact edges tie every camera to the
+    reference as tightly as with the reference fixed, so none is flagged."""
+    from rigcal_icp.posegraph import Priors
+
+    names, truth, initial, edges = _graph(seed=6, n=4)
+    config = GraphConfig(prior_weight=0.0, reference=reference, consistency_test=False)
+    result = solve(initial, names[0], edges, config, Priors(initial_std=(np.radians(3.0), 0.1)))
+    fixed = solve(initial, names[0], edges, config.model_copy(update={"reference": "fixed"}), Priors(initial_std=(np.radians(3.0), 0.1)))
+    for n in names[1:]:
+        std, expected = np.sqrt(np.diag(result.tied[n])), np.sqrt(np.diag(fixed.tied[n]))
+        np.testing.assert_allclose(std, expected, rtol=0.02, err_msg=n)
+        assert np.degrees(std[:3]).max() < 0.1 and std[3:].max() < 0.01, n  # far below the flags' 1.5° / 100 mm
+
+
 def test_carry_jacobian_is_how_an_update_moves_the_cameras_once_carried_back():
     """The linear map the reported covariance goes through, against finite differences of solving, moving
     and carrying back, at a state whose reference is off its initial yaw and position."""

@@ -445,24 +445,31 @@ def _tied(problem: _Problem, result: GraphResult) -> dict[str, np.ndarray]:
         return {}
     weights = [result.edge_weights[k] for k in problem.used_index]
     a, _, _ = problem.system(result.poses, weights, initial_prior=False)
-    cov = _held_by_reference(np.linalg.inv(a), result.poses, problem)
-    return {n: cov[problem.col[n] : problem.col[n] + 6, problem.col[n] : problem.col[n] + 6] for n in result.solved}
+    inverse = np.linalg.inv(a)
+    # Relative to the reference on every axis (x - L·x_ref): in 'gauge' mode the rig's levelling is solved
+    # too, and with no levelling prior only the damping bounds it, which is no camera's tie to the
+    # reference; the reference itself ('gauge') keeps its own levelling as solved.
+    cov = _held_by_reference(inverse, result.poses, problem, axes=np.arange(6))
+    own = _held_by_reference(inverse, result.poses, problem)
+    block = lambda c, n: c[problem.col[n] : problem.col[n] + 6, problem.col[n] : problem.col[n] + 6]  # noqa: E731
+    return {n: block(own if n == problem.reference else cov, n) for n in result.solved}
 
 
-def _held_by_reference(cov: np.ndarray, state: dict[str, np.ndarray], problem: _Problem) -> np.ndarray:
+def _held_by_reference(cov: np.ndarray, state: dict[str, np.ndarray], problem: _Problem, axes: np.ndarray = YAW_XZ) -> np.ndarray:
     """The solved rig's covariance once it is carried back onto the reference (:func:`carry_jacobian`)."""
-    t = carry_jacobian(state, problem)
+    t = carry_jacobian(state, problem, axes)
     return t @ cov @ t.T
 
 
-def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem) -> np.ndarray:
+def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem, axes: np.ndarray = YAW_XZ) -> np.ndarray:
     """How the free cameras' updates at ``state`` move them once the rig is carried back onto the
     reference (:func:`carry_back`): each camera's update less the turn about world +Y and horizontal shift
     that undo the reference's, applied about the reference's centre (``x - L·P·x_ref``,
-    ``L = [[I, 0], [-[d]×, I]]``, ``P`` its yaw and XZ), in the world axes after the turn."""
+    ``L = [[I, 0], [-[d]×, I]]``, ``P`` selecting the reference's ``axes``, its yaw and XZ), in the world
+    axes after the turn."""
     ref, col = problem.reference, problem.col
     held = np.zeros((6, 6))
-    held[YAW_XZ, YAW_XZ] = 1.0  # P
+    held[axes, axes] = 1.0  # P
     turn = np.kron(np.eye(2), carry_back(state[ref], problem.initial[ref])[:3, :3])
     t = np.zeros((problem.size, problem.size))
     origin = state[ref][:3, 3]
