@@ -157,6 +157,8 @@ def refine(
         if value is not None:
             _set(cfg, *STAGE_FLAGS[flag], value)
     truth_cal = read_calibration(truth) if truth else None
+    if output.exists() and not output.is_dir():
+        raise InputError("exists and is not a directory", file=output, field="--output")
     read_options = _mcap_options(input, world_frame, start, end, init is not None)
     result = run_refine(
         input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config,
@@ -194,7 +196,13 @@ def _print_truth_errors(result, truth_cal) -> None:
     from .evaluate import camera_errors
     from .rig import Rig
 
-    truth_rig = Rig(result.rig.sensors, truth_cal.world_from_sensor, result.rig.reference)
+    missing = [n for n in result.rig.names if n not in truth_cal.world_from_sensor]
+    if missing:
+        raise InputError(
+            f"has no pose for camera(s) {', '.join(missing)} of the input (the outputs were written)",
+            file=truth_cal.source, field="--truth",
+        )
+    truth_rig = Rig(result.rig.sensors, {n: truth_cal.world_from_sensor[n] for n in result.rig.names}, result.rig.reference)
     _print_errors(camera_errors(result.initial_rig, truth_rig), "initial error against truth")
     _print_errors(camera_errors(result.rig, truth_rig), "refined error against truth")
 
@@ -352,21 +360,27 @@ def synth(
     knock_translation: Annotated[float, typer.Option(help="MCAP: knock translation in metres")] = 0.02,
 ) -> None:
     """Ray-cast a synthetic room with ZED-like cameras: a depth file (HDF5 or MCAP) plus its truth."""
+    import pydantic
+
     from .synth import SCENES, SynthConfig, generate, write_scene
 
     if scene not in SCENES:
         raise InputError(f"unknown scene (choose from {', '.join(SCENES)})", field="--scene")
-    cfg = SynthConfig(
-        scene=scene,
-        cameras=cameras,
-        seed=seed,
-        noise=noise.value,
-        frames=frames,
-        width=width,
-        height=height or round(width * 9 / 16),
-        init_rotation_deg=init_rotation,
-        init_translation_m=init_translation,
-    )
+    try:
+        cfg = SynthConfig(
+            scene=scene,
+            cameras=cameras,
+            seed=seed,
+            noise=noise.value,
+            frames=frames,
+            width=width,
+            height=height or round(width * 9 / 16),
+            init_rotation_deg=init_rotation,
+            init_translation_m=init_translation,
+        )
+    except pydantic.ValidationError as exc:
+        first = exc.errors()[0]
+        raise InputError(first["msg"], field=".".join(str(p) for p in first["loc"])) from None
     with console.status(f"ray-casting scene '{scene}'…"):
         generated = generate(cfg)
         if format == OutputFormat.mcap:
@@ -453,13 +467,27 @@ def main(argv: list[str] | None = None) -> int:
         console.print("aborted")
         return 130
     except Exception as exc:  # click usage errors
-        import click
-
-        if isinstance(exc, click.ClickException):
+        if isinstance(exc, _usage_errors()):
             exc.show()
             return exc.exit_code
         raise
     return code if isinstance(code, int) else 0
+
+
+def _usage_errors() -> tuple[type[Exception], ...]:
+    """Click's usage-error base class, and typer's own copy of it (typer >= 0.25 vendors click as
+    ``typer._click``, whose exceptions are not click's: an unknown option or a bad value raised past
+    ``isinstance(exc, click.ClickException)`` as a traceback)."""
+    import click
+
+    classes: list[type[Exception]] = [click.ClickException]
+    try:
+        from typer._click.exceptions import ClickException as vendored
+    except ImportError:
+        pass
+    else:
+        classes.append(vendored)
+    return tuple(classes)
 
 
 if __name__ == "__main__":

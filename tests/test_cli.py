@@ -122,3 +122,61 @@ def test_reading_an_hdf5_file_loads_no_mcap_code(rig_files):
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["refine", "{path}", "--icp-method", "foo"], "--icp-method"),
+        (["refine", "{path}", "--bogus"], "--bogus"),
+        (["refine"], "input"),
+        (["frobnicate"], "frobnicate"),
+        (["synth", "{dir}/s", "--frames", "abc"], "--frames"),
+    ],
+)
+def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, args, expected):
+    """typer vendors its own click (typer._click), whose usage errors are not click's: they must still be
+    click's short usage message and exit status 2, not a traceback."""
+    code, out, err = run([a.format(path=rig_files[0], dir=tmp_path) for a in args], capsys)
+    assert code == 2
+    assert "Traceback" not in out + err and expected in err
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["synth", "{dir}/s", "--cameras", "1"], ["cameras", "greater than or equal to 2"]),
+        (["refine", "{path}", "-o", "{dir}/afile"], ["afile", "not a directory"]),
+    ],
+)
+def test_bad_options_are_one_line_and_exit_2(rig_files, tmp_path, capsys, args, expected):
+    (tmp_path / "afile").write_text("")
+    code, out, err = run([a.format(path=rig_files[0], dir=tmp_path) for a in args], capsys)
+    assert code == 2
+    lines = [l for l in err.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and "Traceback" not in out + err, err
+    for word in expected:
+        assert word in lines[0]
+
+
+def test_calibration_json_is_strict_json():
+    """A figure that could not be computed (an edge with no inlier has no RMS) is written as null, not NaN."""
+    from rigcal.io.calibration import _finite
+
+    doc = {"edges": [{"rmse_mm": float("nan"), "fitness": 0.0, "eig": [1.0, float("inf")]}], "n": 3, "name": "x"}
+    assert _finite(doc) == {"edges": [{"rmse_mm": None, "fitness": 0.0, "eig": [1.0, None]}], "n": 3, "name": "x"}
+
+
+def test_a_truth_without_every_camera_is_named(rig_files, tmp_path):
+    """--truth naming fewer cameras than the input: one error naming the file and the cameras it lacks."""
+    from types import SimpleNamespace
+
+    from rigcal.cli import _print_truth_errors
+    from rigcal.errors import InputError
+    from rigcal.io.calibration import Calibration
+
+    rig = rig_files[1]
+    truth = Calibration(rig.reference, {rig.reference: np.eye(4)}, source=tmp_path / "truth.json")
+    with pytest.raises(InputError) as info:
+        _print_truth_errors(SimpleNamespace(rig=rig, initial_rig=rig), truth)
+    assert "truth.json" in str(info.value) and all(n in str(info.value) for n in rig.names[1:])

@@ -138,9 +138,21 @@ def _timing(result) -> dict[str, float]:
 
 
 def write_calibration(path: str | Path, result) -> Path:
-    """Write the full ``calibration.json`` atomically."""
-    doc = calibration_document(result)
-    return write_text(path, json.dumps(doc, indent=2, default=_json_default) + "\n")
+    """Write the full ``calibration.json`` atomically: strict JSON, a figure that could not be computed
+    (an edge with no inlier has no RMS) written as null, never as NaN."""
+    doc = _finite(json.loads(json.dumps(calibration_document(result), default=_json_default)))
+    return write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+
+
+def _finite(value):
+    """``value`` with every NaN or infinite number replaced by None."""
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
 
 
 def _json_default(value):
