@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from .rig import DepthObservation, Sensor
 
@@ -21,16 +21,26 @@ ZED_BASELINE_M = 0.12
 class UnprojectConfig(BaseModel):
     """How depth pixels become points. Defaults suit ZED cameras indoors."""
 
-    min_depth_m: float = Field(0.3, description="closer depth is discarded")
-    max_depth_m: float = Field(12.0, description="farther depth is discarded")
+    model_config = ConfigDict(extra="forbid")
+
+    min_depth_m: float = Field(0.3, ge=0, allow_inf_nan=False, description="closer depth is discarded")
+    max_depth_m: float = Field(12.0, gt=0, allow_inf_nan=False, description="farther depth is discarded")
     max_confidence: float = Field(
-        50.0, description="ZED confidence threshold (1..100, lower = more trustworthy); pixels above it are dropped"
+        50.0, gt=0, le=100, description="ZED confidence threshold (1..100, lower = more trustworthy); pixels above it are dropped"
     )
     edge_jump: float = Field(
-        0.04, description="relative depth jump to a 4-neighbour that marks a flying pixel (0.04 = 4 %)"
+        0.04, gt=0, allow_inf_nan=False, description="relative depth jump to a 4-neighbour that marks a flying pixel (0.04 = 4 %)"
     )
     stride: int = Field(1, ge=1, description="use every n-th pixel in u and v")
-    disparity_noise_px: float = Field(0.2, description="stereo matching noise σ_d in pixels for the noise model")
+    disparity_noise_px: float = Field(
+        0.2, gt=0, allow_inf_nan=False, description="stereo matching noise σ_d in pixels for the noise model"
+    )
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> "UnprojectConfig":
+        if self.max_depth_m <= self.min_depth_m:
+            raise ValueError(f"max_depth_m ({self.max_depth_m}) must exceed min_depth_m ({self.min_depth_m})")
+        return self
 
 
 @dataclass

@@ -686,6 +686,50 @@ def test_icp_is_a_registered_stage_with_documented_config():
     assert 0.03 <= IcpConfig().band.voxel_size <= 0.05
 
 
+@pytest.mark.parametrize(
+    "section",
+    [{"fine": {"levels": [0.0]}}, {"fine": {"levels": [-1.0, 1.0]}}, {"coarse": {"voxel_sizes": [0.0]}},
+     {"fine": {"max_correspondence": [-0.1]}}, {"band": {"voxel_size": float("inf")}}, {"graph": {"prior_std_deg": float("nan")}}],
+)
+def test_icp_config_refuses_sizes_that_are_not_positive_and_finite(section):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError):
+        IcpConfig.model_validate(section)
+
+
+def test_ground_config_is_strict_and_keeps_its_stride():
+    """A misspelt key is an error; a partial unproject section keeps the ground stage's every-2nd-pixel
+    stride (it used to fall back to every pixel: a different result in twice the time)."""
+    from pydantic import ValidationError
+    from rigcal_ground.config import GroundConfig
+
+    assert GroundConfig().unproject.stride == GroundConfig.model_validate({"unproject": {"min_depth_m": 0.3}}).unproject.stride == 2
+    for bad in ({"bogus": 1}, {"planes": {"bogus": 1}}, {"floor": {"bogus": 1}}, {"unproject": {"bogus": 1}},
+                {"unproject": {"min_depth_m": 5.0, "max_depth_m": 1.0}}, {"unproject": {"disparity_noise_px": 0.0}}):
+        with pytest.raises(ValidationError):
+            GroundConfig.model_validate(bad)
+
+
+@pytest.mark.parametrize("method", ["point_to_plane", "gicp"])
+def test_a_coarse_level_with_next_to_nothing_in_it_is_skipped(noise_free_small, method):
+    """Levels of 100 voxels hold a handful of points: small_gicp segfaulted on the empty ones and the
+    overlap's centre became NaN; now such a level is skipped and the finest one still aligns the rig."""
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    IcpStage().run(ctx, IcpConfig.model_validate({"fine": {"levels": [100.0, 1.0], "method": method}}))
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0
+
+
+def test_a_graph_that_does_not_converge_is_warned(noise_free_small):
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    report = IcpStage().run(ctx, IcpConfig.model_validate({"graph": {"max_iterations": 1}}))
+    assert report.summary["graph_converged"] is False
+    assert any("did not converge" in w.message for w in ctx.warnings if w.stage == "icp")
+
+
 def test_coarse_stage_brings_3deg_10cm_into_the_fine_basin(noise_free_small):
     """A real synthetic pair, disturbed by 3° of yaw and 10 cm: coarse + fine land on the same answer as from the truth."""
     scene, levelled = noise_free_small

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from rigcal.unproject import UnprojectConfig
 
 
-class PlaneSearchConfig(BaseModel):
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")  # a misspelt key is an error, not silently ignored
+
+
+GROUND_STRIDE = 2  # every 2nd pixel: HD720 gives ~200k points a camera, plenty for a plane and for ICP
+
+
+class PlaneSearchConfig(_Strict):
     """Finding the planes a camera sees: sequential RANSAC, then a weighted refit of each."""
 
     fit_points: int = Field(
@@ -48,7 +55,7 @@ class PlaneSearchConfig(BaseModel):
     )
 
 
-class FloorChoiceConfig(BaseModel):
+class FloorChoiceConfig(_Strict):
     """Which of a camera's (large) planes is the floor, and whether the cameras agree on it."""
 
     max_tilt_deg: float = Field(
@@ -72,14 +79,22 @@ class FloorChoiceConfig(BaseModel):
     )
 
 
-class GroundConfig(BaseModel):
+class GroundConfig(_Strict):
     """Ground stage: level every camera on the floor (pitch, roll, height); yaw and XZ untouched."""
 
     unproject: UnprojectConfig = Field(
-        default_factory=lambda: UnprojectConfig(stride=2),
-        description="depth → points (every 2nd pixel: HD720 gives ~200k points a camera, plenty for a plane and "
-        "for ICP); shared with later stages through the cache",
+        default_factory=lambda: UnprojectConfig(stride=GROUND_STRIDE),
+        description=f"depth → points (stride {GROUND_STRIDE} unless given); shared with later stages through the cache",
     )
     planes: PlaneSearchConfig = Field(default_factory=PlaneSearchConfig, description="plane search per camera")
     floor: FloorChoiceConfig = Field(default_factory=FloorChoiceConfig, description="floor choice and consensus")
     seed: int = Field(0, description="seed of the point subsets and of the RANSAC hypotheses (the same input gives the same result)")
+
+    @field_validator("unproject", mode="before")
+    @classmethod
+    def _ground_stride(cls, value):
+        """An ``unproject`` section given without a stride keeps the ground stage's, not UnprojectConfig's 1
+        (which gave a different result in twice the time)."""
+        if isinstance(value, dict) and "stride" not in value:
+            return {**value, "stride": GROUND_STRIDE}
+        return value

@@ -8,13 +8,16 @@ the ground stage (floor at y = 0, +Y up, pitch / roll / height right to about
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # no unknown keys, no NaN or infinite numbers
+
+
+_Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes
 
 
 class BandConfig(_Strict):
@@ -103,7 +106,7 @@ class CoarseConfig(_Strict):
         description="per-camera translation uncertainty of the initial calibration, metres; also the pose graph's prior on "
         "every camera's horizontal position",
     )
-    voxel_sizes: list[float] = Field(
+    voxel_sizes: list[_Positive] = Field(
         [0.20, 0.10], min_length=1, description="map voxel sizes of the successive coarse passes, metres (KISS searches the 27 neighbouring voxels)"
     )
     source_voxel_factor: float = Field(0.5, gt=0, description="source points are voxelised at this fraction of the map voxel")
@@ -132,10 +135,10 @@ class FineConfig(_Strict):
     kernel_scale: float | None = Field(
         None, gt=0, description="kernel threshold in robust-scale units (None: 4.685 for Tukey, 1.345 for Huber)"
     )
-    levels: list[float] = Field(
+    levels: list[_Positive] = Field(
         [1.5, 1.0], min_length=1, description="voxel sizes of the levels, as multiples of band.voxel_size, coarse to fine"
     )
-    max_correspondence: list[float] = Field(
+    max_correspondence: list[_Positive] = Field(
         [0.10],
         min_length=1,
         description="correspondence gate per level, metres (the last value repeats); a finer gate at the finest level helps "

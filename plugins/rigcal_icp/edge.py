@@ -21,7 +21,7 @@ from .band import CameraBand
 from .coarse import CoarseInputs, CoarseResult, coarse_align
 from .config import IcpConfig
 from .correction import log_about, motion_of, project_about
-from .fine import FineResult, Level, match, refine
+from .fine import MIN_LEVEL_POINTS, FineResult, Level, match, refine
 from .information import AXES, Observability, bias_shift, edge_information
 from .overlap import Pair
 from .posegraph import Edge
@@ -208,8 +208,12 @@ def _moves_beyond(level: Level, transform: np.ndarray, distance: float) -> bool:
 
 
 def _fine_from(source: PairInputs, target: PairInputs, initial: np.ndarray, config: IcpConfig) -> tuple[np.ndarray, FineResult]:
-    """The overlap's centre and the fine stage's result, started at ``initial``."""
-    center = overlap_center(source.levels[0], target.levels[0], initial, config.fine.max_correspondence[0])
+    """The overlap's centre (on the coarsest level both bands fill, the finest if none does) and the fine
+    stage's result, started at ``initial``."""
+    levels = list(zip(source.levels, target.levels))
+    k = next((i for i, (s, t) in enumerate(levels) if min(len(s.cloud), len(t.cloud)) >= MIN_LEVEL_POINTS), len(levels) - 1)
+    gates = config.fine.max_correspondence
+    center = overlap_center(*levels[k], initial, gates[min(k, len(gates) - 1)])
     return center, refine(source.levels, target.levels, initial, center, config.fine, config.edges)
 
 

@@ -265,6 +265,9 @@ def point_to_plane(
     for level, (src, tgt) in enumerate(zip(source, target), start=first_level):
         gate = _gate(config, level)
         converged = False
+        if min(len(src.cloud), len(tgt.cloud)) < MIN_LEVEL_POINTS and level < first_level + len(source) - 1:
+            iterations.append(0)  # a coarse level that holds next to nothing
+            continue
         settling = Settling(config, center)
         it = 0
         for it in range(1, config.max_iterations + 1):
@@ -308,6 +311,9 @@ def gicp(
     converged = True
     for level, (src, tgt) in enumerate(zip(source, target)):
         gate = _gate(config, level)
+        if min(len(src.cloud), len(tgt.cloud)) < MIN_LEVEL_POINTS:
+            iterations.append(0)  # a level this coarse holds next to nothing (small_gicp crashes on an empty cloud)
+            continue
         if covariance == "plane":  # small_gicp takes no covariances; Open3D does, but its sums vary run to run
             transform, its, ok = plane_to_plane(src, tgt, transform, center, gate, config)
         elif _backend(config) == "small_gicp":
@@ -319,6 +325,9 @@ def gicp(
     final = match(source[-1].cloud, target[-1], transform, center, _gate(config, len(source) - 1), config)
     obs = analyse(final.hessian, final.geometric_hessian, edges)
     return FineResult(transform, final, obs, iterations, converged)
+
+
+MIN_LEVEL_POINTS = 20  # a coarser level with fewer points on either side is skipped
 
 
 def _small_gicp_cloud(level: Level):
@@ -442,9 +451,13 @@ def refine(source: list[Level], target: list[Level], initial: np.ndarray, center
     if config.method == "gicp":
         return gicp(source, target, initial, center, config, edges)
     if config.first_level == "gicp" and len(source) > 1:
-        first = gicp(source[:1], target[:1], initial, center, config, edges, covariance="neighbours")
-        result = point_to_plane(source[1:], target[1:], first.transformation, center, config, edges, first_level=1)
-        result.iterations = first.iterations + result.iterations
+        if min(len(source[0].cloud), len(target[0].cloud)) < MIN_LEVEL_POINTS:  # next to nothing at that level
+            start, first_iterations = initial, [0]
+        else:
+            first = gicp(source[:1], target[:1], initial, center, config, edges, covariance="neighbours")
+            start, first_iterations = first.transformation, first.iterations
+        result = point_to_plane(source[1:], target[1:], start, center, config, edges, first_level=1)
+        result.iterations = first_iterations + result.iterations
         return result
     return point_to_plane(source, target, initial, center, config, edges)
 

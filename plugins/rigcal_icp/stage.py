@@ -95,6 +95,13 @@ class IcpStage:
             solved = result.poses
             unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
 
+        if result.solved and not result.converged:
+            ctx.warn(
+                STAGE,
+                f"the pose graph did not converge in {config.graph.max_iterations} iterations: its poses and "
+                "uncertainties may be off (check extreme graph settings such as very small prior stds)",
+                *result.solved,
+            )
         for o in outcomes:
             if not o.accepted:
                 ctx.warn(STAGE, f"edge {o.pair.source} ↔ {o.pair.target} rejected: {o.reason}", o.pair.source, o.pair.target)
