@@ -128,13 +128,17 @@ def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, d
     if unknown:
         raise InputError(f"config names unknown stage(s) {', '.join(unknown)}", file=source)
     out = {}
-    for name in chain:
+    # Every section given is checked, also of a stage this run stops before (a misspelt key in the icp
+    # section must not pass unnoticed under --stage ground); the run gets the configs of its chain.
+    for name in dict.fromkeys([*chain, *config]):
         try:
-            out[name] = stages[name].Config(**config.get(name, {}))
+            validated = stages[name].Config(**config.get(name, {}))
         except ValidationError as exc:
             err = exc.errors()[0]
             where = ".".join(str(x) for x in err["loc"])
             raise InputError(err["msg"], file=source, field=f"{name}.{where}") from None
+        if name in chain:
+            out[name] = validated
     return out
 
 

@@ -94,6 +94,9 @@ def test_bad_stage_config_names_the_field(third_party, make_rig, tmp_path):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"shift": {"dy": "up"}})
     with pytest.raises(InputError, match="unknown stage"):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"nosuch": {}})
+    # A section of a stage the run stops before is checked too (a misspelt icp key under --stage ground).
+    with pytest.raises(InputError, match=r"icp\.bogus"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"icp": {"bogus": 1}})
 
 
 def test_init_file_overrides_poses_and_names_unknown_cameras(third_party, make_rig, tmp_path):
