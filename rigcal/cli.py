@@ -379,8 +379,7 @@ def synth(
             init_translation_m=init_translation,
         )
     except pydantic.ValidationError as exc:
-        first = exc.errors()[0]
-        raise InputError(first["msg"], field=".".join(str(p) for p in first["loc"])) from None
+        raise InputError.from_validation(exc) from None
     with console.status(f"ray-casting scene '{scene}'…"):
         generated = generate(cfg)
         if format == OutputFormat.mcap:

@@ -40,6 +40,13 @@ class InputError(Exception):
         parts.append(self.message)
         return ": ".join(parts)
 
+    @classmethod
+    def from_validation(cls, exc, *, file: str | Path | None = None, prefix: str | None = None) -> "InputError":
+        """The first error of a pydantic ``ValidationError``, its location as the field (under ``prefix``)."""
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in [*([prefix] if prefix else []), *first["loc"]])
+        return cls(first["msg"], file=file, field=where or None)
+
 
 class CalibrationError(Exception):
     """The input was valid but no calibration can be made from it."""

@@ -134,9 +134,7 @@ def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, d
         try:
             validated = stages[name].Config(**config.get(name, {}))
         except ValidationError as exc:
-            err = exc.errors()[0]
-            where = ".".join(str(x) for x in err["loc"])
-            raise InputError(err["msg"], file=source, field=f"{name}.{where}") from None
+            raise InputError.from_validation(exc, file=source, prefix=name) from None
         if name in chain:
             out[name] = validated
     return out

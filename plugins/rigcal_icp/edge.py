@@ -21,7 +21,7 @@ from .band import CameraBand
 from .coarse import CoarseInputs, CoarseResult, coarse_align
 from .config import IcpConfig
 from .correction import log_about, motion_of, project_about
-from .fine import MIN_LEVEL_POINTS, FineResult, Level, match, refine
+from .fine import FineResult, Level, fills, match, refine
 from .information import AXES, Observability, bias_shift, edge_information
 from .overlap import Pair
 from .posegraph import Edge
@@ -211,7 +211,7 @@ def _fine_from(source: PairInputs, target: PairInputs, initial: np.ndarray, conf
     """The overlap's centre (on the coarsest level both bands fill, the finest if none does) and the fine
     stage's result, started at ``initial``."""
     levels = list(zip(source.levels, target.levels))
-    k = next((i for i, (s, t) in enumerate(levels) if min(len(s.cloud), len(t.cloud)) >= MIN_LEVEL_POINTS), len(levels) - 1)
+    k = next((i for i, pair in enumerate(levels) if fills(*pair)), len(levels) - 1)
     gates = config.fine.max_correspondence
     center = overlap_center(*levels[k], initial, gates[min(k, len(gates) - 1)])
     return center, refine(source.levels, target.levels, initial, center, config.fine, config.edges)

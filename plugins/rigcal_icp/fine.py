@@ -265,8 +265,8 @@ def point_to_plane(
     for level, (src, tgt) in enumerate(zip(source, target), start=first_level):
         gate = _gate(config, level)
         converged = False
-        if min(len(src.cloud), len(tgt.cloud)) < MIN_LEVEL_POINTS and level < first_level + len(source) - 1:
-            iterations.append(0)  # a coarse level that holds next to nothing
+        if not fills(src, tgt) and level < first_level + len(source) - 1:
+            iterations.append(0)
             continue
         settling = Settling(config, center)
         it = 0
@@ -311,8 +311,8 @@ def gicp(
     converged = True
     for level, (src, tgt) in enumerate(zip(source, target)):
         gate = _gate(config, level)
-        if min(len(src.cloud), len(tgt.cloud)) < MIN_LEVEL_POINTS:
-            iterations.append(0)  # a level this coarse holds next to nothing (small_gicp crashes on an empty cloud)
+        if not fills(src, tgt):
+            iterations.append(0)
             continue
         if covariance == "plane":  # small_gicp takes no covariances; Open3D does, but its sums vary run to run
             transform, its, ok = plane_to_plane(src, tgt, transform, center, gate, config)
@@ -328,6 +328,12 @@ def gicp(
 
 
 MIN_LEVEL_POINTS = 20  # a coarser level with fewer points on either side is skipped
+
+
+def fills(source: Level, target: Level) -> bool:
+    """Do both bands hold enough points at this level to register on it (a very coarse level may hold next to
+    nothing; small_gicp crashes on an empty cloud)?"""
+    return min(len(source.cloud), len(target.cloud)) >= MIN_LEVEL_POINTS
 
 
 def _small_gicp_cloud(level: Level):
@@ -451,7 +457,7 @@ def refine(source: list[Level], target: list[Level], initial: np.ndarray, center
     if config.method == "gicp":
         return gicp(source, target, initial, center, config, edges)
     if config.first_level == "gicp" and len(source) > 1:
-        if min(len(source[0].cloud), len(target[0].cloud)) < MIN_LEVEL_POINTS:  # next to nothing at that level
+        if not fills(source[0], target[0]):
             start, first_iterations = initial, [0]
         else:
             first = gicp(source[:1], target[:1], initial, center, config, edges, covariance="neighbours")

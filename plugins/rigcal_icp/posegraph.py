@@ -450,9 +450,18 @@ def _tied(problem: _Problem, result: GraphResult) -> dict[str, np.ndarray]:
     # too, and with no levelling prior only the damping bounds it, which is no camera's tie to the
     # reference; the reference itself ('gauge') keeps its own levelling as solved.
     cov = _held_by_reference(inverse, result.poses, problem, axes=np.arange(6))
-    own = _held_by_reference(inverse, result.poses, problem)
     block = lambda c, n: c[problem.col[n] : problem.col[n] + 6, problem.col[n] : problem.col[n] + 6]  # noqa: E731
-    return {n: block(own if n == problem.reference else cov, n) for n in result.solved}
+    out = {n: block(cov, n) for n in result.solved if n != problem.reference}
+    if problem.reference in result.solved:
+        out[problem.reference] = block(_held_by_reference(inverse, result.poses, problem), problem.reference)
+    return out
+
+
+def _lever(d: np.ndarray) -> np.ndarray:
+    """``L = [[I, 0], [-[d]×, I]]``: a turn ``r`` of the rig about a point moves a camera ``d`` from it by ``r × d``."""
+    lever = np.eye(6)
+    lever[3:, :3] = -poses.hat(d)
+    return lever
 
 
 def _held_by_reference(cov: np.ndarray, state: dict[str, np.ndarray], problem: _Problem, axes: np.ndarray = YAW_XZ) -> np.ndarray:
@@ -476,9 +485,7 @@ def carry_jacobian(state: dict[str, np.ndarray], problem: _Problem, axes: np.nda
     for n in problem.free:
         c, r = col[n], col[ref]
         t[c : c + 6, c : c + 6] = turn
-        lever = np.eye(6)
-        lever[3:, :3] = -poses.hat(state[n][:3, 3] - origin)
-        t[c : c + 6, r : r + 6] -= turn @ lever @ held
+        t[c : c + 6, r : r + 6] -= turn @ _lever(state[n][:3, 3] - origin) @ held
     return t
 
 
@@ -517,8 +524,7 @@ def relative_covariance(result: GraphResult, reference: str, levelling: dict[str
         if name == reference:
             out[name] = result.covariance[name]  # gauge mode: its own levelling, as the graph solved it
             continue
-        lever = np.eye(6)
-        lever[3:, :3] = -poses.hat(result.poses[name][:3, 3] - origin)
+        lever = _lever(result.poses[name][:3, 3] - origin)
         cross = result.joint[(name, reference)] @ lever.T if gauge else np.zeros((6, 6))
         out[name] = floored(result.covariance[name], name) + lever @ ref_cov @ lever.T - cross - cross.T
     return out
