@@ -45,7 +45,8 @@ class InputError(Exception):
         """The first error of a pydantic ``ValidationError``, its location as the field (under ``prefix``)."""
         first = exc.errors()[0]
         where = ".".join(str(x) for x in [*([prefix] if prefix else []), *first["loc"]])
-        return cls(first["msg"], file=file, field=where or None)
+        message = first["msg"].removeprefix("Value error, ")  # a validator's own sentence, as it wrote it
+        return cls(message, file=file, field=where or None)
 
 
 class CalibrationError(Exception):

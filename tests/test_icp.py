@@ -15,12 +15,12 @@ from rigcal.unproject import CameraPoints
 from rigcal_icp import IcpConfig, IcpStage
 from rigcal_icp.band import BandCloud, BandPoints, build_cloud, camera_band
 from rigcal_icp.coarse import coarse_align
-from rigcal_icp.config import BandConfig, EdgeConfig, FineConfig, GraphConfig
+from rigcal_icp.config import BandConfig, EdgeConfig, FineConfig, GraphConfig, OverlapConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.edge import PairInputs, register_pair
 from rigcal_icp.fine import Level, plane_covariances, plane_to_plane, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
-from rigcal_icp.overlap import Pair
+from rigcal_icp.overlap import Pair, overlap_pairs
 from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
 
 
@@ -444,6 +444,31 @@ def test_floor_pair_sees_only_ty_rx_rz_and_walls_add_directions():
     assert obs.rank == 6 and sorted(obs.seen) == sorted(["rx", "ry", "rz", "tx", "ty", "tz"])
 
 
+def _strip(x0: float, x1: float, step: float = 0.05) -> np.ndarray:
+    """Floor points covering x0 ≤ x < x1, 0 ≤ z < 2 (world, y = 0)."""
+    x, z = np.meshgrid(np.arange(x0, x1, step), np.arange(0, 2, step))
+    return np.c_[x.ravel(), np.zeros(x.size), z.ravel()]
+
+
+def test_max_partners_keeps_the_rig_connected_and_says_why_a_pair_is_skipped():
+    # A chain a–b–c–d: a and b share most, c and d next, b and c least. Each camera's best partner
+    # alone (max_partners 1) would leave {a, b} and {c, d} apart.
+    points = {"a": _strip(0, 2), "b": _strip(0.25, 2.5), "c": _strip(2, 4.5), "d": _strip(2.5, 4.75), "e": _strip(9, 10)}
+    every, none_left = overlap_pairs(points, OverlapConfig())
+    assert {(p.source, p.target) for p in every} >= {("a", "b"), ("b", "c"), ("c", "d")} and not any(
+        "e" in (p.source, p.target) for p in every)
+    pairs, skipped = overlap_pairs(points, OverlapConfig(max_partners=1))
+    assert {(p.source, p.target) for p in pairs} == {("a", "b"), ("b", "c"), ("c", "d")}
+    assert [p.overlap for p in pairs] == sorted((p.overlap for p in pairs), reverse=True)
+    reasons = {(s.pair.source, s.pair.target): s.reason for s in skipped}
+    assert all("max_partners" in r for k, r in reasons.items() if k in {(p.source, p.target) for p in every})
+    assert all("too little shared floor area" in r for k, r in reasons.items() if "e" in k)
+    assert len(pairs) + len(skipped) == len(every) + len(none_left)
+    # More partners allowed: the best overlaps are added beyond the connecting ones.
+    more, _ = overlap_pairs(points, OverlapConfig(max_partners=2))
+    assert {(p.source, p.target) for p in more} == {(p.source, p.target) for p in every}
+
+
 def test_edge_information_is_zero_along_unseen_directions_and_projection_keeps_them():
     floor = _plane_points([-3, 0, -2.5], [1, 0, 0], [0, 0, 1], 6, 5, 0.1)
     pts, nrm = floor[0], -floor[1]
@@ -689,9 +714,12 @@ def test_icp_is_a_registered_stage_with_documented_config():
 @pytest.mark.parametrize(
     "section",
     [{"fine": {"levels": [0.0]}}, {"fine": {"levels": [-1.0, 1.0]}}, {"coarse": {"voxel_sizes": [0.0]}},
-     {"fine": {"max_correspondence": [-0.1]}}, {"band": {"voxel_size": float("inf")}}, {"graph": {"prior_std_deg": float("nan")}}],
+     {"fine": {"max_correspondence": [-0.1]}}, {"band": {"voxel_size": float("inf")}}, {"graph": {"prior_std_deg": float("nan")}},
+     # damping or truncation that holds a camera still better than the flag limits would freeze it unflagged
+     {"graph": {"unobserved_rotation_deg": 1e-9}}, {"graph": {"unobserved_translation_m": 0.05}},
+     {"graph": {"solve_max_std_mm": 1e-4}}, {"graph": {"observed_max_rotation_deg": 20.0}}],
 )
-def test_icp_config_refuses_sizes_that_are_not_positive_and_finite(section):
+def test_icp_config_refuses_bad_sizes_and_limits_that_would_freeze_a_camera_unflagged(section):
     from pydantic import ValidationError
 
     with pytest.raises(ValidationError):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Strict(BaseModel):
@@ -86,7 +86,7 @@ class OverlapConfig(_Strict):
     min_overlap: float = Field(0.10, ge=0, le=1, description="shared cells over the smaller camera's cells needed to register a pair")
     min_common_cells: int = Field(8, ge=1, description="shared cells needed to register a pair")
     max_partners: int | None = Field(
-        None, ge=1, description="register each camera with at most this many best-overlapping partners (None = all)"
+        None, ge=1, description="register each camera with at most this many best-overlapping partners, beyond the pairs that keep the rig connected (None = all)"
     )
 
 
@@ -260,6 +260,21 @@ class GraphConfig(_Strict):
         1.5, gt=0, description="a camera whose solved rotation std exceeds this on some axis is flagged as not fully observed, degrees"
     )
     observed_max_translation_mm: float = Field(100.0, gt=0, description="same, for translation (std, millimetres)")
+
+    @model_validator(mode="after")
+    def _flags_cover_what_is_held(self) -> "GraphConfig":
+        """What the damping and the truncated solve hold still must read as worse known than the flag limits,
+        or a camera would be frozen where no edge sees it and not flagged."""
+        rotation_mm = 1000.0 * math.radians(self.observed_max_rotation_deg)  # at 1 m, as solve_max_std_mm counts it
+        for held, limit, what in (
+            (self.unobserved_rotation_deg, self.observed_max_rotation_deg, "unobserved_rotation_deg (°) must exceed observed_max_rotation_deg"),
+            (1000.0 * self.unobserved_translation_m, self.observed_max_translation_mm, "unobserved_translation_m (in mm) must exceed observed_max_translation_mm"),
+            (self.solve_max_std_mm, max(self.observed_max_translation_mm, rotation_mm), "solve_max_std_mm must be at least the flag limits "
+             "(observed_max_translation_mm, observed_max_rotation_deg at 1 m)"),
+        ):
+            if held < limit:
+                raise ValueError(f"{what} ({held:g} < {limit:g}): a direction no edge sees would be held and not flagged")
+        return self
 
     @property
     def levelling_variance(self) -> tuple[float, float, float]:

@@ -10,6 +10,7 @@ absorbs the initial error of the calibration.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,8 +43,13 @@ def _shared(a: np.ndarray, b: np.ndarray) -> int:
     return len(np.intersect1d(a, b, assume_unique=True))
 
 
-def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple[list[Pair], list[Pair]]:
-    """Pairs to register and pairs considered but skipped, best overlap first.
+class Skipped(NamedTuple):
+    pair: Pair
+    reason: str
+
+
+def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple[list[Pair], list[Skipped]]:
+    """Pairs to register and pairs considered but skipped (with why), best overlap first.
 
     ``points`` maps camera name → (N, 3) world band points; names keep the
     rig order and a pair is (earlier, later) camera.
@@ -61,19 +67,45 @@ def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple
             candidates.append(Pair(a, b, float(overlap), int(common)))
     candidates.sort(key=lambda p: -p.overlap)
     enough = [p for p in candidates if p.overlap >= config.min_overlap and p.common_cells >= config.min_common_cells]
-    skipped = [p for p in candidates if p not in enough]
-    if config.max_partners is not None:
-        kept: list[Pair] = []
-        degree = {n: 0 for n in names}
-        for p in enough:
-            if degree[p.source] < config.max_partners or degree[p.target] < config.max_partners:
-                kept.append(p)
-                degree[p.source] += 1
-                degree[p.target] += 1
-            else:
-                skipped.append(p)
-        enough = kept
-    return enough, skipped
+    skipped = [Skipped(p, f"too little shared floor area (overlap {p.overlap:.2f}, {p.common_cells} cells)")
+               for p in candidates if p not in enough]
+    if config.max_partners is None:
+        return enough, skipped
+    kept = _limit_partners(enough, names, config.max_partners)
+    skipped += [Skipped(p, f"both cameras have {config.max_partners} better-overlapping partners (overlap.max_partners)")
+                for p in enough if p not in kept]
+    return kept, skipped
+
+
+def _limit_partners(pairs: list[Pair], names: list[str], max_partners: int) -> list[Pair]:
+    """The best-overlapping pairs that connect what ``pairs`` connects (a maximum spanning forest,
+    whatever the degrees it needs), then more of the best while either camera has fewer than
+    ``max_partners`` partners. Best overlap first, as ``pairs``."""
+    group = {n: n for n in names}
+
+    def root(n: str) -> str:
+        while group[n] != n:
+            group[n] = group[group[n]]
+            n = group[n]
+        return n
+
+    tree = set()
+    for k, p in enumerate(pairs):
+        a, b = root(p.source), root(p.target)
+        if a != b:
+            group[a] = b
+            tree.add(k)
+    degree = {n: 0 for n in names}
+    for k in tree:
+        degree[pairs[k].source] += 1
+        degree[pairs[k].target] += 1
+    kept = set(tree)
+    for k, p in enumerate(pairs):
+        if k not in tree and (degree[p.source] < max_partners or degree[p.target] < max_partners):
+            kept.add(k)
+            degree[p.source] += 1
+            degree[p.target] += 1
+    return [p for k, p in enumerate(pairs) if k in kept]
 
 
 def partners(pairs: list[Pair], names: list[str]) -> dict[str, list[str]]:

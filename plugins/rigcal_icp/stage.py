@@ -24,7 +24,7 @@ from .coarse import coarse_inputs
 from .config import IcpConfig
 from .edge import PairInputs, PairOutcome, register_pair
 from .fine import Level
-from .overlap import Pair, overlap_pairs, partners
+from .overlap import Pair, Skipped, overlap_pairs, partners
 
 STAGE = "icp"
 POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
@@ -123,7 +123,7 @@ class IcpStage:
             "pairs_accepted": len(accepted) - len(result.rejected),
             "pairs_rejected": [f"{o.pair.source}-{o.pair.target}" for o in outcomes if not o.accepted]
             + [f"{accepted[k].pair.source}-{accepted[k].pair.target}" for k in result.rejected],
-            "pairs_skipped_no_overlap": len(skipped),
+            "pairs_skipped": len(skipped),
             "method": config.fine.method,
             "rounds": rounds_used,
             "graph_iterations": result.iterations,
@@ -332,7 +332,7 @@ class IcpStage:
                 report.failed.append(name)
 
     @staticmethod
-    def _report_edges(report: StageReport, outcomes: list[PairOutcome], accepted, result, skipped: list[Pair]) -> None:
+    def _report_edges(report: StageReport, outcomes: list[PairOutcome], accepted, result, skipped: list[Skipped]) -> None:
         graph = {id(o): k for k, o in enumerate(accepted)}
         for o in outcomes:
             entry = o.to_json()
@@ -345,13 +345,7 @@ class IcpStage:
                     entry["status"] = "rejected"
                     entry["reason"] = "inconsistent with the other edges (pose-graph innovation test)"
             report.edges.append(entry)
-        for p in skipped:
+        for p, reason in skipped:
             report.edges.append(
-                {
-                    "source": p.source,
-                    "target": p.target,
-                    "status": "skipped",
-                    "reason": f"too little shared floor area (overlap {p.overlap:.2f}, {p.common_cells} cells)",
-                    "overlap": round(p.overlap, 4),
-                }
+                {"source": p.source, "target": p.target, "status": "skipped", "reason": reason, "overlap": round(p.overlap, 4)}
             )
