@@ -37,8 +37,11 @@ class Replay:
 def _moved_since_first(first, now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
     """Per camera, whether it moved since the first window, and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
 
-    The change ``world_from_camera_now · inverse(world_from_camera_first)`` is
-    taken axis by axis (the pose graph's own parametrisation). The static
+    The change is the turn ``R_now · R_firstᵀ`` (world axes) and the camera
+    centre's displacement, axis by axis, as ``correction`` measures a camera's
+    move (not the translation of ``now · inverse(first)``, which adds the turn's
+    lever arm about the world origin: a camera 3 m from it turned by 0.9° would
+    read 45 mm more or less than it moved). The static
     depth bias cancels in it, but a direction the data barely sees (along a
     corridor) still wanders between windows, for every camera alike; so a
     camera has moved when an axis changed by more than the tolerance plus
@@ -47,8 +50,9 @@ def _moved_since_first(first, now, tol: Tolerances, reference: str) -> dict[str,
     """
     change = {}
     for name in now.refined:
-        delta = now.refined[name] @ poses.invert(first.refined[name])
-        change[name] = np.concatenate([np.degrees(poses.so3_log(delta[:3, :3])), 1000.0 * delta[:3, 3]])
+        before, after = first.refined[name], now.refined[name]
+        turn = after[:3, :3] @ before[:3, :3].T
+        change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
     floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
     moved = {}
     for name, c in change.items():

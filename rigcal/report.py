@@ -70,8 +70,8 @@ def topdown_svg(result, rig, title: str, size: int = 480) -> str:
     lo, hi = allpts.min(axis=0) - 0.2, allpts.max(axis=0) + 0.2
     scale = (size - 20) / max(float(np.max(hi - lo)), 1e-6)
 
-    def xy(p):
-        return 10 + (p[..., 0] - lo[0]) * scale, size - 10 - (p[..., 1] - lo[1]) * scale
+    def xy(p):  # seen from above (+Y towards the viewer, right-handed): X right, Z down the page
+        return 10 + (p[..., 0] - lo[0]) * scale, 10 + (p[..., 1] - lo[1]) * scale
 
     parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{size}' height='{size}' style='background:#fafafa;border:1px solid #ddd'>"]
     for i, (name, pts) in enumerate(clouds.items()):
@@ -229,7 +229,7 @@ def render_report(result) -> str:
 <h2>Verdict</h2>{verdict}
 <h2>Warnings</h2>{warnings}
 <h2>Cameras</h2><p>Corrections are from the initial pose to the refined pose, in the world frame (+Y up, floor at y = 0).</p>{cameras}
-<h2>Rig at a glance (top-down, X right, Z up the page)</h2>{figures}
+<h2>Rig at a glance (seen from above: X right, Z down the page)</h2>{figures}
 <h2>Residuals per camera pair</h2>{residual_histograms(result)}
 <h2>Stages</h2>{''.join(stage_parts)}
 <h2>Parameters</h2><pre>{_e(params)}</pre>

@@ -53,6 +53,10 @@ def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     doc = json.loads((tmp_path / "validation.json").read_text())
     assert list(doc["moved"]) == ["cam2"]
     assert doc["moved"]["cam2"]["since_s"] == pytest.approx(doc["windows"][1]["start_s"])
+    # By how much: the knock turned cam2 by 1° about its own centre and moved that centre by 20 mm
+    # (the translation of now·first⁻¹ would add the turn's lever arm about the world origin).
+    assert doc["moved"]["cam2"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)
+    assert doc["moved"]["cam2"]["translation_mm"] == pytest.approx(20.0, abs=6.0)
     assert (tmp_path / "validation.svg").read_text().startswith("<svg")
     assert meta["knock"]["camera"] == "cam2"
 
