@@ -159,17 +159,24 @@ def refine(
     truth_cal = read_calibration(truth) if truth else None
     if output.exists() and not output.is_dir():
         raise InputError("exists and is not a directory", file=output, field="--output")
+    if export_mcap is not None:
+        _check_file_path(export_mcap, "--export-mcap")
+    if colmap_model is not None:
+        from .io.colmap import read_colmap_model
+
+        read_colmap_model(colmap_model)  # a missing or unreadable model is told before the work, not after
     read_options = _mcap_options(input, world_frame, start, end, init is not None)
     result = run_refine(
         input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config,
         read_options=read_options,
     )
+    truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None  # before anything is written
     written = write_outputs(result, output, colmap_model=colmap_model)
     if export_mcap is not None:
         written["mcap"] = _export_mcap(export_mcap, result, world_frame)
     _print_result(result, written)
-    if truth_cal is not None:
-        _print_truth_errors(result, truth_cal)
+    if truth_rig is not None:
+        _print_truth_errors(result, truth_rig)
 
 
 def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) -> dict:
@@ -183,6 +190,15 @@ def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) ->
     return {"world_frame": world_frame, "start": start, "end": end, "require_tf": not have_init}
 
 
+def _check_file_path(path: Path, option: str) -> None:
+    """A file can be written at ``path``: it is not a directory and no folder above it is a file."""
+    if path.is_dir():
+        raise InputError("is a directory, expected a file name", file=path, field=option)
+    folder = next((p for p in path.parents if p.exists()), None)
+    if folder is not None and not folder.is_dir():
+        raise InputError(f"cannot be written: '{folder}' is not a directory", file=path, field=option)
+
+
 def _export_mcap(path: Path, result, world_frame: str) -> Path:
     from .io.mcap import export_mcap
 
@@ -192,17 +208,21 @@ def _export_mcap(path: Path, result, world_frame: str) -> Path:
     return path
 
 
-def _print_truth_errors(result, truth_cal) -> None:
-    from .evaluate import camera_errors
+def _truth_rig(result, truth_cal):
+    """The input's rig at the true poses; an error naming the cameras the truth lacks."""
     from .rig import Rig
 
     missing = [n for n in result.rig.names if n not in truth_cal.world_from_sensor]
     if missing:
         raise InputError(
-            f"has no pose for camera(s) {', '.join(missing)} of the input (the outputs were written)",
-            file=truth_cal.source, field="--truth",
+            f"has no pose for camera(s) {', '.join(missing)} of the input", file=truth_cal.source, field="--truth"
         )
-    truth_rig = Rig(result.rig.sensors, {n: truth_cal.world_from_sensor[n] for n in result.rig.names}, result.rig.reference)
+    return Rig(result.rig.sensors, {n: truth_cal.world_from_sensor[n] for n in result.rig.names}, result.rig.reference)
+
+
+def _print_truth_errors(result, truth_rig) -> None:
+    from .evaluate import camera_errors
+
     _print_errors(camera_errors(result.initial_rig, truth_rig), "initial error against truth")
     _print_errors(camera_errors(result.rig, truth_rig), "refined error against truth")
 
@@ -431,7 +451,7 @@ def demo(
     _print_result(result, written)
     from .io.calibration import read_calibration
 
-    _print_truth_errors(result, read_calibration(paths["truth"]))
+    _print_truth_errors(result, _truth_rig(result, read_calibration(paths["truth"])))
 
 
 @app.command()

@@ -23,7 +23,7 @@ from . import __version__, poses
 from .errors import InputError
 from .io import reader_for
 from .io.calibration import Calibration, read_calibration, write_calibration
-from .io.colmap import update_colmap_model, write_rig_config
+from .io.colmap import apply_colmap_update, plan_colmap_update, write_rig_config
 from .rig import Dataset, Rig
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
 from .unproject import UnprojectConfig, unproject
@@ -206,14 +206,14 @@ def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | 
     """Write calibration.json, rig_config.json, report.html (and update a COLMAP model)."""
     from .report import write_report
 
+    colmap = plan_colmap_update(colmap_model, result.rig) if colmap_model is not None else None  # its errors first
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     written = {
         "calibration": write_calibration(outdir / "calibration.json", result),
         "rig_config": write_rig_config(outdir / "rig_config.json", result.rig),
+        "report": write_report(outdir / "report.html", result),
     }
-    if colmap_model is not None:
-        summary = update_colmap_model(colmap_model, result.rig)
-        written["colmap_backup"] = Path(summary["backup"])
-    written["report"] = write_report(outdir / "report.html", result)
+    if colmap is not None:
+        written["colmap_backup"] = Path(apply_colmap_update(colmap)["backup"])
     return written

@@ -70,6 +70,7 @@ def test_bad_input_is_one_line_and_exit_2(rig_files, tmp_path, capsys, corrupt, 
     assert len(lines) == 1, err
     for word in expected:
         assert word in lines[0]
+    assert not (tmp_path / "out").exists()  # told before the work: nothing written
     assert "Traceback" not in err + out
     assert path.read_bytes() == before  # inputs are never modified
     assert not (outdir / "calibration.json").exists()  # nothing that looks like a result
@@ -147,6 +148,9 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
     [
         (["synth", "{dir}/s", "--cameras", "1"], ["cameras", "greater than or equal to 2"]),
         (["refine", "{path}", "-o", "{dir}/afile"], ["afile", "not a directory"]),
+        (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}"], ["--export-mcap", "is a directory"]),
+        (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}/afile/x.mcap"], ["x.mcap", "afile", "not a directory"]),
+        (["refine", "{path}", "-o", "{dir}/out", "--colmap-model", "{dir}/nosuch"], ["nosuch", "COLMAP model directory not found"]),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(rig_files, tmp_path, capsys, args, expected):
@@ -157,6 +161,7 @@ def test_bad_options_are_one_line_and_exit_2(rig_files, tmp_path, capsys, args, 
     assert len(lines) == 1 and "Traceback" not in out + err, err
     for word in expected:
         assert word in lines[0]
+    assert not (tmp_path / "out").exists()  # told before the work: nothing written
 
 
 def test_calibration_json_is_strict_json():
@@ -171,12 +176,12 @@ def test_a_truth_without_every_camera_is_named(rig_files, tmp_path):
     """--truth naming fewer cameras than the input: one error naming the file and the cameras it lacks."""
     from types import SimpleNamespace
 
-    from rigcal.cli import _print_truth_errors
+    from rigcal.cli import _truth_rig
     from rigcal.errors import InputError
     from rigcal.io.calibration import Calibration
 
     rig = rig_files[1]
     truth = Calibration(rig.reference, {rig.reference: np.eye(4)}, source=tmp_path / "truth.json")
     with pytest.raises(InputError) as info:
-        _print_truth_errors(SimpleNamespace(rig=rig, initial_rig=rig), truth)
+        _truth_rig(SimpleNamespace(rig=rig, initial_rig=rig), truth)
     assert "truth.json" in str(info.value) and all(n in str(info.value) for n in rig.names[1:])

@@ -157,3 +157,22 @@ def test_colmap_model_without_matching_images(tmp_path, make_rig):
     model = _colmap_model(tmp_path / "sparse", ["other0", "other1"])
     with pytest.raises(InputError, match="prefix"):
         update_colmap_model(model, rig)
+
+
+@pytest.mark.parametrize("model", ["missing", "unmatched"])
+def test_a_bad_colmap_model_leaves_no_outputs(tmp_path, capsys, model):
+    """A COLMAP model that cannot take the result is told in one line (exit 2) and nothing is written: a
+    missing one before the work, one whose images match no camera before the first output file."""
+    from rigcal.cli import main
+
+    assert main(["synth", str(tmp_path / "scene"), "--width", "320", "--height", "180", "--frames", "1"]) == 0
+    capsys.readouterr()
+    path = tmp_path / "sparse"
+    if model == "unmatched":
+        _colmap_model(path, ["other0", "other1"])
+    before = sorted(p.name for p in path.iterdir()) if path.exists() else None
+    code = main(["refine", str(tmp_path / "scene" / "scene.h5"), "-q", "-o", str(tmp_path / "out"), "--colmap-model", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "sparse" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+    assert (sorted(p.name for p in path.iterdir()) if path.exists() else None) == before

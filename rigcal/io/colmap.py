@@ -14,7 +14,9 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,23 +79,36 @@ def _camera_ids_by_name(reconstruction, path: Path, names: list[str]) -> dict[st
     return found
 
 
-def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None) -> dict:
-    """Set every known camera's ``sensor_from_rig`` in the model's rigs; back up first.
-
-    Cameras are matched by image name prefix ``<camera name>/``. The original
-    model files are copied to ``backup_root/backup-<time>/`` (default: inside
-    ``model_dir``) before the new model replaces them file by file.
-    Returns what was changed.
-    """
+def read_colmap_model(model_dir: str | Path):
+    """The ``pycolmap.Reconstruction`` in ``model_dir``; one-line :class:`InputError` if there is none."""
     import pycolmap
 
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise InputError("COLMAP model directory not found", file=model_dir)
     try:
-        reconstruction = pycolmap.Reconstruction(str(model_dir))
+        return pycolmap.Reconstruction(str(model_dir))
     except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
         raise InputError(f"cannot be read as a COLMAP sparse model ({exc})", file=model_dir) from None
+
+
+@dataclass
+class ColmapUpdate:
+    """A model with the rig's sensor poses set in memory, not yet written (:func:`plan_colmap_update`)."""
+
+    model_dir: Path
+    reconstruction: Any
+    sensors: dict[str, dict]  # camera name -> {"rig_id", "camera_id", "reference"}
+
+
+def plan_colmap_update(model_dir: str | Path, rig: Rig) -> ColmapUpdate:
+    """Read the model and set every known camera's ``sensor_from_rig`` in its rigs, in memory.
+
+    Cameras are matched by image name prefix ``<camera name>/``. Everything
+    that can be wrong with the model is found here, before anything is written.
+    """
+    model_dir = Path(model_dir)
+    reconstruction = read_colmap_model(model_dir)
     ids = _camera_ids_by_name(reconstruction, model_dir, rig.names)
     if not ids:
         raise InputError(
@@ -115,7 +130,14 @@ def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path
             changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
     if not changed:
         raise InputError("no rig in the model holds two of the calibrated cameras", file=model_dir, field="rigs")
+    return ColmapUpdate(model_dir, reconstruction, changed)
 
+
+def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = None) -> dict:
+    """Write a planned update: the original model files are copied to ``backup_root/backup-<time>/``
+    (default: inside the model directory) before the new model replaces them file by file.
+    Returns what was changed."""
+    model_dir = update.model_dir
     backup = Path(backup_root or model_dir) / time.strftime("backup-%Y%m%d-%H%M%S")
     backup.mkdir(parents=True, exist_ok=False)
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
@@ -124,11 +146,17 @@ def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path
     staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
     try:
         if any(p.suffix == ".txt" for p in originals) and not any(p.suffix == ".bin" for p in originals):
-            reconstruction.write_text(str(staging))
+            update.reconstruction.write_text(str(staging))
         else:
-            reconstruction.write_binary(str(staging))
+            update.reconstruction.write_binary(str(staging))
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return {"backup": str(backup), "sensors": changed}
+    return {"backup": str(backup), "sensors": update.sensors}
+
+
+def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None) -> dict:
+    """Set every known camera's ``sensor_from_rig`` in the model's rigs, backing the model up first
+    (:func:`plan_colmap_update`, then :func:`apply_colmap_update`)."""
+    return apply_colmap_update(plan_colmap_update(model_dir, rig), backup_root)
