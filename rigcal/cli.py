@@ -238,7 +238,7 @@ def validate(
     world_frame: Annotated[str, typer.Option(help="MCAP: tf world frame")] = "map",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
 ) -> None:
-    """Check that a calibration still holds: exit 0 if it does, 1 if a camera has moved.
+    """Check that a calibration still holds: exit 0 if it does, 1 if a camera has moved or could not be checked.
 
     An MCAP recording is replayed in time windows, and a camera that moved is
     named with the time it moved; an HDF5 file is checked as one snapshot.
@@ -258,17 +258,23 @@ def validate(
     for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
         table.add_column(col, justify="left" if col in ("camera", "verdict") else "right")
     for name, c in result.cameras.items():
-        verdict = "[green]holds[/green]" if c["holds"] else "[red]moved: " + ", ".join(c["why"]) + "[/red]"
+        verdict = ("[green]holds[/green]" if c["holds"] else "[yellow]" + ", ".join(c["why"]) + "[/yellow]" if c["holds"] is None
+                   else "[red]moved: " + ", ".join(c["why"]) + "[/red]")
         table.add_row(name, f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}",
                       str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
     if output is not None:
         out.print(f"validation: {write_validation(Path(output) / 'validation.json', result)}")
+    for message in result.warnings:
+        out.print(f"[yellow]warning[/yellow]: {message}")
     if result.holds:
         out.print("[green]the calibration holds[/green]")
-    else:
+        return
+    if result.moved:
         out.print(f"[red]camera(s) moved: {', '.join(result.moved)}[/red]")
-        raise typer.Exit(1)
+    if result.unchecked:
+        out.print(f"[yellow]camera(s) the data could not check: {', '.join(result.unchecked)}[/yellow]")
+    raise typer.Exit(1)
 
 
 def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet) -> None:
@@ -283,9 +289,12 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
     for name in cal.world_from_sensor:
         cells = []
         for w in replay.windows:
-            c = w["cameras"].get(name, {})
-            text = f"{c.get('correction_translation_mm', float('nan')):.1f} / {c.get('correction_rotation_deg', float('nan')):.2f}"
-            cells.append(text if c.get("holds", True) else f"[red]{text}[/red]")
+            c = w["cameras"].get(name)
+            if c is None:
+                cells.append("–")  # no frames of the camera in this window
+                continue
+            text = f"{c['correction_translation_mm']:.1f} / {c['correction_rotation_deg']:.2f}"
+            cells.append(text if c["holds"] else f"[yellow]{text} (not checked)[/yellow]" if c["holds"] is None else f"[red]{text}[/red]")
         table.add_row(name, *cells)
     out.print(table)
     for message in replay.warnings:
@@ -298,6 +307,8 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         return
     for name, m in replay.moved.items():
         out.print(f"[red]camera '{name}' moved at about {m['since_s']:.1f} s: {', '.join(m['why'])}[/red]")
+    if replay.unchecked:
+        out.print(f"[yellow]camera(s) no window could check: {', '.join(replay.unchecked)}[/yellow]")
     raise typer.Exit(1)
 
 

@@ -10,10 +10,11 @@ the last gives by how much.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .errors import InputError
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import describe_mcap, read_mcap
@@ -25,34 +26,37 @@ from .validate import Tolerances, validate, validation_document
 
 @dataclass
 class Replay:
-    holds: bool
+    holds: bool  # every camera was checked in some window and none moved
     windows: list[dict[str, Any]]  # per window: start_s, end_s, cameras {name: figures}
     moved: dict[str, dict[str, Any]]  # camera -> {"since_s", "rotation_deg", "translation_mm", "why"}
     warnings: list[str]
+    unchecked: list[str] = field(default_factory=list)  # cameras no window could check
 
     def to_json(self) -> dict:
-        return validation_document(self.holds, self.moved, self.warnings, windows=self.windows)
+        return validation_document(self.moved, self.unchecked, self.warnings, windows=self.windows)
 
 
-def _moved_since_first(first, now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
-    """Per camera, whether it moved since the first window, and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
+def _moved_since_first(first: dict[str, tuple[np.ndarray, float]], now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
+    """Per camera checked in ``now``, whether it moved since the first window that checked it
+    (``first``: camera -> (world_from_camera, start_s)), and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
 
     The change is the turn ``R_now · R_firstᵀ`` (world axes) and the camera
     centre's displacement, axis by axis, as ``correction`` measures a camera's
     move (not the translation of ``now · inverse(first)``, which adds the turn's
     lever arm about the world origin: a camera 3 m from it turned by 0.9° would
-    read 45 mm more or less than it moved). The static
-    depth bias cancels in it, but a direction the data barely sees (along a
-    corridor) still wanders between windows, for every camera alike; so a
-    camera has moved when an axis changed by more than the tolerance plus
-    four times the median change of the other cameras on that axis. If the
-    other cameras all turned together, it was the reference that moved.
+    read 45 mm more or less than it moved). The static depth bias cancels in it,
+    but a direction the data barely sees (along a corridor) still wanders between
+    windows, for every camera alike; so a camera has moved when an axis changed
+    by more than the tolerance plus four times the median change of the other
+    cameras on that axis. If the other cameras all turned together, it was the
+    reference that moved.
     """
     change = {}
-    for name in now.refined:
-        before, after = first.refined[name], now.refined[name]
-        turn = after[:3, :3] @ before[:3, :3].T
-        change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
+    for name, after in now.refined.items():
+        if name in first and name not in now.unchecked:
+            before = first[name][0]
+            turn = after[:3, :3] @ before[:3, :3].T
+            change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
     floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
     moved = {}
     for name, c in change.items():
@@ -60,7 +64,7 @@ def _moved_since_first(first, now, tol: Tolerances, reference: str) -> dict[str,
         limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0)
         moved[name] = bool(np.any(np.abs(c) > limit))
     non_ref = np.abs([change[m][:3] for m in change if m != reference])
-    if len(non_ref) >= 2 and np.any(np.median(non_ref, axis=0) > floor[:3]):
+    if reference in change and len(non_ref) >= 2 and np.any(np.median(non_ref, axis=0) > floor[:3]):
         # Everybody else turned the same way: the reference did. (Rotation only: a weakly seen
         # translation, e.g. along a corridor, drifts for a whole chain of cameras at once.)
         moved[reference] = True
@@ -86,59 +90,80 @@ def replay_validate(
     stage: str = "icp",
     progress=None,
 ) -> Replay:
+    """Validate ``calibration`` in every time window of the recording ``path``.
+
+    A window that cannot be checked (no depth frames in it, its reference camera
+    missing) is skipped with a warning; a camera missing from a window is
+    judged on the others. If no window can be checked, the first window's
+    error is raised.
+    """
     tol = tolerances or Tolerances()
     info = describe_mcap(path, world_frame=world_frame)
     duration = float(info["duration_s"] or 0.0)
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
-    results, warnings, checks = [], [], []
+    results, warnings, first, errors = [], [], {}, []
+    names = list(calibration.world_from_sensor)
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
-        dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False)
-        warnings += [w for w in dataset.warnings if w not in warnings]
-        v = validate(dataset, calibration, tol, stage=stage)
-        warnings += [w for w in v.warnings if w not in warnings]
-        checks.append(v)
-        for name, (moved_now, change) in _moved_since_first(checks[0], v, tol, calibration.reference).items():
+        try:
+            dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False)
+            v = validate(dataset, calibration, tol, stage=stage)
+        except InputError as exc:
+            errors.append(exc)
+            warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {exc}")
+            continue
+        warnings += [w for w in dataset.warnings + v.warnings if w not in warnings]
+        absent = [n for n in names if n not in v.cameras]
+        if absent:
+            warnings.append(f"window {start:.2f}–{end:.2f} s has no frames of camera(s) {', '.join(absent)}")
+        for name in v.refined:
+            if name not in v.unchecked:
+                first.setdefault(name, (v.refined[name], start))
+        for name, (moved_now, change) in _moved_since_first(first, v, tol, calibration.reference).items():
             entry = v.cameras[name]
             entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)
             entry["change_translation_mm"] = round(float(np.linalg.norm(change[3:])), 2)
             if moved_now:
                 entry["holds"] = False
                 entry["why"] = entry["why"] + [
-                    f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {spans[0][0]:.1f} s"
+                    f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {first[name][1]:.1f} s"
                 ]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
+    if not results:
+        raise errors[0]
 
     moved: dict[str, dict[str, Any]] = {}
-    for name in calibration.world_from_sensor:
-        flags = [not w["cameras"].get(name, {}).get("holds", True) for w in results]
-        # Moved from the first window on which every later window agrees (a knock stays).
+    for name in names:
+        # The windows that checked the camera; a knock shows in every one from some window on.
+        checked = [w for w in results if w["cameras"].get(name, {}).get("holds") is not None]
+        flags = [w["cameras"][name]["holds"] is False for w in checked]
         since = next((k for k in range(len(flags)) if all(flags[k:])), None)
         if since is not None:
-            last = results[-1]["cameras"][name]
+            last = checked[-1]["cameras"][name]
             moved[name] = {
-                "since_s": results[since]["start_s"],
+                "since_s": checked[since]["start_s"],
                 # By how much: the change since the first window, or the correction if it was off from the start.
                 "rotation_deg": last["change_rotation_deg"] if since > 0 else last["correction_rotation_deg"],
                 "translation_mm": last["change_translation_mm"] if since > 0 else last["correction_translation_mm"],
                 "why": last["why"],
             }
-    others = [n for n in calibration.world_from_sensor if n != calibration.reference]
+    unchecked = [n for n in names if n not in first and n not in moved]
+    others = [n for n in names if n != calibration.reference]
     if others and set(others) <= set(moved):
         warnings.append(
             f"every camera except the reference '{calibration.reference}' appears to have moved: "
             "more likely the reference camera itself moved"
         )
-    return Replay(not moved, results, moved, warnings)
+    return Replay(not moved and not unchecked, results, moved, warnings, unchecked)
 
 
 def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
     """Correction (mm) of every camera over time: flat near zero while the calibration holds."""
     from .report import PALETTE
 
-    names = list(replay.windows[0]["cameras"]) if replay.windows else []
+    names = list(dict.fromkeys(n for w in replay.windows for n in w["cameras"]))
     t_max = max((w["end_s"] for w in replay.windows), default=1.0) or 1.0
     y_max = max([10.0] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])
     x = lambda t: 50 + (width - 70) * t / t_max  # noqa: E731
@@ -149,7 +174,8 @@ def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
              f"<text x='{width / 2 - 40}' y='{height - 8}'>time (s) → {t_max:.1f}</text>"]
     for i, name in enumerate(names):
         colour = PALETTE[i % len(PALETTE)]
-        pts = " ".join(f"{x((w['start_s'] + w['end_s']) / 2):.1f},{y(w['cameras'][name]['correction_translation_mm']):.1f}" for w in replay.windows)
+        pts = " ".join(f"{x((w['start_s'] + w['end_s']) / 2):.1f},{y(w['cameras'][name]['correction_translation_mm']):.1f}"
+                       for w in replay.windows if name in w["cameras"])
         parts.append(f"<polyline points='{pts}' fill='none' stroke='{colour}' stroke-width='2'/>")
         parts.append(f"<text x='{width - 80}' y='{20 + 14 * i}' fill='{colour}'>{name}</text>")
     parts.append("</svg>")

@@ -161,13 +161,21 @@ def residual_histograms(result, max_pairs: int = 12) -> str:
             "refined poses: a calibration that fits moves the mass to the left.</p><div class='figs'>" + "".join(figs) + "</div>")
 
 
+def _calibrated(result) -> str:
+    """What 'calibrated' means for the stages that ran: the ground stage alone levels, it does not align."""
+    if "icp" in result.stages:
+        return "Every camera was calibrated."
+    return ("Every camera was levelled on the floor (tilt and height). Yaw and horizontal position are the "
+            "initial calibration's: the icp stage aligns them.")
+
+
 def render_report(result) -> str:
     failed = sorted({n for r in result.reports for n in r.failed})
     partial = sorted(n for n, flags in result.flags.items() if flags and n not in failed)
     verdict = (
         f"<p class='bad'>{len(failed)} camera(s) could not be calibrated and were left unchanged: {_e(', '.join(failed))}</p>"
         if failed
-        else ("<p class='ok'>Every camera was calibrated.</p>" if not partial else "")
+        else ("<p class='ok'>" + _calibrated(result) + "</p>" if not partial else "")
     )
     if partial:
         verdict += (

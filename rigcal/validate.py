@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from .io.atomic import write_text
+from .errors import InputError
 from .io.calibration import Calibration
 from .pipeline import refine
 from .rig import Dataset
@@ -44,29 +45,42 @@ class Tolerances(BaseModel):
 
 @dataclass
 class Validation:
-    holds: bool
+    holds: bool  # every camera was checked and none moved
     cameras: dict[str, dict[str, Any]]
     pairs: list[dict[str, Any]]
     moved: list[str]
     warnings: list[str] = field(default_factory=list)
     refined: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # world_from_camera where the data puts it
+    unchecked: list[str] = field(default_factory=list)  # cameras the data could not check (no floor, no neighbour…)
 
     def to_json(self) -> dict:
-        return validation_document(self.holds, self.moved, self.warnings, cameras=self.cameras, pairs=self.pairs)
+        return validation_document(self.moved, self.unchecked, self.warnings, cameras=self.cameras, pairs=self.pairs)
 
 
-def validation_document(holds: bool, moved, warnings: list[str], **body) -> dict:
-    """``validation.json`` (``rigcal.validation`` v1): the verdict first, then the figures."""
-    return {"format": "rigcal.validation", "version": 1, "verdict": "holds" if holds else "moved", "moved": moved, **body, "warnings": warnings}
+def validation_document(moved, unchecked, warnings: list[str], **body) -> dict:
+    """``validation.json`` (``rigcal.validation`` v1): the verdict first, then the figures.
+
+    The verdict is ``moved`` if a camera moved, else ``unchecked`` if the data could not check
+    some camera, else ``holds``.
+    """
+    verdict = "moved" if moved else "unchecked" if unchecked else "holds"
+    return {"format": "rigcal.validation", "version": 1, "verdict": verdict, "moved": moved, "unchecked": unchecked,
+            **body, "warnings": warnings}
 
 
 def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None) -> Validation:
     """Check ``calibration`` against ``dataset``; name the cameras that moved."""
     tol = tolerances or Tolerances()
+    lacking = [n for n in dataset.rig.names if n not in calibration.world_from_sensor]
+    if lacking:
+        raise InputError(f"has no pose for camera(s) {', '.join(lacking)} of the data", file=calibration.source)
     result = refine(dataset, stage=stage, init=calibration, reference=calibration.reference, progress=progress)
     ground = next((r for r in result.reports if r.name == "ground"), None)
     icp = next((r for r in result.reports if r.name == "icp"), None)
-    cameras, moved = {}, []
+    # A camera a stage could not calibrate was left where the calibration under test put it:
+    # its zero correction is no evidence that it holds.
+    failed = {n for r in result.reports for n in r.failed}
+    cameras, moved, unchecked = {}, [], []
     for name in result.rig.names:
         rotation_deg, translation_mm = result.correction(name)
         entry: dict[str, Any] = {
@@ -96,13 +110,17 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
         entry["why"] = reasons
         if reasons:
             moved.append(name)
+        elif name in failed:
+            entry["holds"] = None
+            entry["why"] = [f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
+            unchecked.append(name)
         cameras[name] = entry
     pairs = [
         {k: e.get(k) for k in ("source", "target", "accepted", "reason", "rmse_mm", "fitness", "overlap") if k in e}
         for e in (icp.edges if icp else [])
     ]
     warnings = [w.message for w in result.warnings]
-    return Validation(not moved, cameras, pairs, moved, warnings, dict(result.rig.world_from_camera))
+    return Validation(not moved and not unchecked, cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
 
 
 def write_validation(path: str | Path, validation: Validation) -> Path:

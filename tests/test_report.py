@@ -77,3 +77,12 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
         assert close.sum() > 30, rgb
     # The verdict in red (#b42318) is visible.
     assert np.all(np.abs(image - np.array((0xB4, 0x23, 0x18))) < 30, axis=-1).sum() > 50
+
+
+def test_a_ground_only_run_says_it_levelled_and_did_not_align():
+    from rigcal.report import render_report
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=1, seed=5))
+    result = rigcal.refine(Dataset(scene.initial, scene.observations, Path("synthetic.h5")), stage="ground")
+    html = render_report(result)
+    assert "Every camera was calibrated" not in html and "levelled on the floor" in html and "Yaw and horizontal" in html

@@ -76,3 +76,67 @@ def test_replay_names_a_knocked_reference_camera(scene, tmp_path):
     truth.write_text(json.dumps(truth_json(scene)))
     assert main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-o", str(tmp_path), "-q"]) == 1
     assert "cam0" in json.loads((tmp_path / "validation.json").read_text())["moved"]
+
+
+def test_a_camera_the_data_cannot_check_does_not_hold(files, tmp_path, capsys):
+    """cam1 sees no floor (a wall facing it): it is left where the calibration put it, and that is no evidence that it holds."""
+    import shutil
+
+    import h5py
+
+    depth, truth, _ = files
+    broken = tmp_path / "broken.h5"
+    shutil.copy(depth, broken)
+    with h5py.File(broken, "r+") as f:
+        for key in list(f["cameras/cam1"]):
+            if "depth" in key or key == "raw_frames":
+                del f["cameras/cam1"][key]
+        f["cameras/cam1"].create_dataset("pooled_depth", data=np.full((720, 1280), 2.0, dtype=np.float32))  # a wall facing it: no floor
+    assert main(["validate", str(broken), "--calibration", str(truth), "-o", str(tmp_path), "-q"]) == 1
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert doc["verdict"] == "unchecked" and doc["unchecked"] == ["cam1"] and doc["moved"] == []
+    assert doc["cameras"]["cam1"]["holds"] is None and all(doc["cameras"][n]["holds"] for n in ("cam0", "cam2", "cam3"))
+    assert "could not check: cam1" in capsys.readouterr().out
+
+
+def test_a_calibration_without_every_camera_is_refused(files, tmp_path, capsys):
+    depth, truth, _ = files
+    doc = json.loads(truth.read_text())
+    del doc["sensors"]["cam2"]
+    (tmp_path / "partial.json").write_text(json.dumps(doc))
+    assert main(["validate", str(depth), "--calibration", str(tmp_path / "partial.json"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "partial.json" in err and "cam2" in err and "Traceback" not in err
+
+
+def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, tmp_path, capsys):
+    """cam1 has no frames in the first half: those windows check the other cameras, the later ones cam1 too."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    full = tmp_path / "full.mcap"
+    write_scene_mcap(scene, full)
+    with open(full, "rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    middle = (messages[0][2].log_time + messages[-1][2].log_time) // 2
+    late = tmp_path / "late.mcap"
+    with open(late, "wb") as out:
+        writer, schemas, channels = Writer(out), {}, {}
+        writer.start(profile="ros2")
+        for schema, channel, message in messages:
+            if channel.topic.startswith("/cam1/") and "camera_info" not in channel.topic and message.log_time < middle:
+                continue
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps(truth_json(scene)))
+    code = main(["validate", str(late), "--calibration", str(truth), "--windows", "4", "-o", str(tmp_path), "-q"])
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert code == 0 and doc["verdict"] == "holds", doc["warnings"]
+    assert "cam1" not in doc["windows"][0]["cameras"] and "cam1" in doc["windows"][-1]["cameras"]
+    assert any("no frames of camera(s) cam1" in w for w in doc["warnings"])
+    assert (tmp_path / "validation.svg").read_text().startswith("<svg")
