@@ -26,6 +26,36 @@ def small_rig(n: int = 3, width: int = 32, height: int = 24, seed: int = 0):
     return Rig(sensors, world_from_camera, "cam0"), observations, raw
 
 
+def filter_mcap(source, target, keep) -> None:
+    """Copy the MCAP recording ``source`` to ``target`` with only the messages ``keep(topic, log_time)`` accepts."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(source, "rb") as f:
+        messages = list(make_reader(f).iter_messages())
+    with open(target, "wb") as out:
+        writer, schemas, channels = Writer(out), {}, {}
+        writer.start(profile="ros2")
+        for schema, channel, message in messages:
+            if not keep(channel.topic, message.log_time):
+                continue
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+
+
+def message_span(path) -> tuple[int, int]:
+    """First and last log time of an MCAP recording."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+    return stats.message_start_time, stats.message_end_time
+
+
 @pytest.fixture
 def rig_files(tmp_path):
     """A small HDF5 depth file and the objects it was written from."""

@@ -57,6 +57,32 @@ def ros2_file(scene, tmp_path_factory):
     return path, meta
 
 
+def test_a_camera_whose_depth_topic_is_missing_is_named(ros2_file, tmp_path):
+    """cam1 keeps its CameraInfo and tf but gives no depth: the recording is read without it, with a warning naming it."""
+    from conftest import filter_mcap
+
+    out = tmp_path / "damaged.mcap"
+    filter_mcap(ros2_file[0], out, lambda topic, t: topic != "/cam1/depth/depth_registered")
+    ds = read_mcap(out)
+    assert sorted(ds.rig.names) == ["cam0", "cam2"]
+    assert any("cam1" in w and "/cam1/depth/camera_info" in w and "left out" in w for w in ds.warnings), ds.warnings
+
+
+def test_a_depth_topic_that_is_not_depth_is_named():
+    """A topic named depth whose encoding is not a depth encoding (collect notes why) is warned about."""
+    from types import SimpleNamespace
+
+    from rigcal.io.mcap.cameras import unused_depth
+
+    topics = {"/cam1/depth/depth_registered": SimpleNamespace(topic="/cam1/depth/depth_registered", role="image",
+                                                              note="encoding rgb8 is not depth"),
+              "/cam0/rgb": SimpleNamespace(topic="/cam0/rgb", role="image", note="encoding rgb8 is not depth")}
+    infos = [SimpleNamespace(topic="/cam1/depth/camera_info", frame_id="cam1_optical_frame")]
+    warnings = unused_depth(SimpleNamespace(topics=topics, infos=infos), chosen={"cam0_optical_frame": "/cam0/depth"})
+    assert len(warnings) == 2 and "/cam1/depth/depth_registered" in warnings[0] and "rgb8" in warnings[0]
+    assert "camera 'cam1'" in warnings[1] and "left out" in warnings[1]
+
+
 def assert_same_rig(ds, scene, atol=1e-9):
     assert ds.rig.names == scene.initial.names
     for name in scene.initial.names:

@@ -9,6 +9,8 @@ from rigcal.cli import main
 from rigcal.io.mcap import knock_pose, write_scene_mcap
 from rigcal.synth import SynthConfig, generate, truth_json, write_scene
 
+from conftest import filter_mcap, message_span
+
 
 @pytest.fixture(scope="module")
 def scene():
@@ -111,27 +113,11 @@ def test_a_calibration_without_every_camera_is_refused(files, tmp_path, capsys):
 
 def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, tmp_path, capsys):
     """cam1 has no frames in the first half: those windows check the other cameras, the later ones cam1 too."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     full = tmp_path / "full.mcap"
     write_scene_mcap(scene, full)
-    with open(full, "rb") as f:
-        messages = list(make_reader(f).iter_messages())
-    middle = (messages[0][2].log_time + messages[-1][2].log_time) // 2
+    middle = sum(message_span(full)) // 2
     late = tmp_path / "late.mcap"
-    with open(late, "wb") as out:
-        writer, schemas, channels = Writer(out), {}, {}
-        writer.start(profile="ros2")
-        for schema, channel, message in messages:
-            if channel.topic.startswith("/cam1/") and "camera_info" not in channel.topic and message.log_time < middle:
-                continue
-            if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
-            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
-        writer.finish()
+    filter_mcap(full, late, lambda topic, t: not (topic.startswith("/cam1/") and "camera_info" not in topic and t < middle))
     truth = tmp_path / "truth.json"
     truth.write_text(json.dumps(truth_json(scene)))
     code = main(["validate", str(late), "--calibration", str(truth), "--windows", "4", "-o", str(tmp_path), "-q"])

@@ -60,6 +60,22 @@ def choose_depth_topics(p: Pass) -> dict[str, str]:
     return chosen
 
 
+def unused_depth(p: Pass, chosen: dict[str, str]) -> list[str]:
+    """Warnings for what looks like a depth camera but gives no depth: a topic named depth whose
+    encoding is not depth, a depth CameraInfo whose frame has no depth images (that camera is left out)."""
+    out = []
+    for t in p.topics.values():
+        if "depth" in t.topic.lower() and "confidence" not in t.topic.lower() and t.role == "image" and t.note:
+            out.append(f"topic {t.topic} looks like depth but {t.note}: not used")
+    for topic, fid in sorted({(i.topic, i.frame_id.lstrip("/")) for i in p.infos}):
+        if "depth" in topic.lower() and fid not in chosen:
+            out.append(
+                f"camera '{camera_name(fid)}': {topic} describes a depth camera (frame '{fid}') but no depth images "
+                "with that frame_id were found: the camera is left out"
+            )
+    return out
+
+
 def camera_intrinsics(p: Pass, fid: str, name: str, topic: str, width: int, height: int) -> Intrinsics:
     """From the CameraInfo with frame_id ``fid`` (the last of the window, of the depth size if any), scaled to the depth size."""
     path = p.box.path

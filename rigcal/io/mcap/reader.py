@@ -58,7 +58,7 @@ from ... import poses
 from ...errors import InputError
 from ...pooling import pool_confidence, pool_median
 from ...rig import Dataset, DepthObservation, Rig, Sensor
-from .cameras import camera_intrinsics, camera_names, choose_depth_topics
+from .cameras import camera_intrinsics, camera_names, choose_depth_topics, unused_depth
 from .checks import check_usable, with_health
 from .collect import Decimator, Pass
 from .container import open_mcap
@@ -97,6 +97,7 @@ def read_mcap(
         check_usable(box, p)
         warnings = box.health_notes()
         chosen = choose_depth_topics(p)
+        box.warnings.extend(unused_depth(p, chosen))
         names = camera_names(list(chosen))
         order = sorted(chosen, key=lambda fid: natural_key(names[fid]))
 
