@@ -63,6 +63,17 @@ def is_rigid(pose: np.ndarray, tol: float = 1e-6) -> bool:
     )
 
 
+MAX_POSITION_M = 1.0e6  # a rig's world is a room or a site: further out the voxel grids run out of cell indices
+
+
+def far_position(pose: np.ndarray) -> str | None:
+    """Why ``pose`` cannot place a camera of a rig (its position is absurdly far out), or None."""
+    distance = float(np.max(np.abs(np.asarray(pose)[:3, 3])))  # not the norm: it overflows at 1e300
+    if distance > MAX_POSITION_M:
+        return f"its position is {distance:.3g} m from the world origin along an axis (more than {MAX_POSITION_M:g} m)"
+    return None
+
+
 def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
     """The rotation closest to ``matrix`` in the Frobenius norm (SVD projection)."""
     u, _, vt = np.linalg.svd(matrix)

@@ -42,9 +42,52 @@ def _no_pose(path):
         del f["cameras/cam1/world_from_camera"]
 
 
+def _h5(change):
+    """A corruption of the test file: ``change(f)`` on it opened for writing."""
+    def corrupt(path):
+        with h5py.File(path, "r+") as f:
+            change(f)
+    return corrupt
+
+
+def _set_attr(where, key, value):
+    return _h5(lambda f: f[where].attrs.__setitem__(key, value))
+
+
+def _replace(where, data):
+    def change(f):
+        del f[where]
+        f[where] = data
+    return _h5(change)
+
+
+def _no_frames(f):
+    del f["cameras/cam1/pooled_depth"]
+    raw = f["cameras/cam1/raw_frames"]
+    for key in list(raw):
+        del raw[key]
+    raw["depth_map"] = np.zeros((0, 24, 32), dtype=np.float32)
+
+
+K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
+
+
 @pytest.mark.parametrize(
     "corrupt, args, expected",
     [
+        # Values HDF5 holds but the reader cannot take: each once ended in a traceback or went through.
+        (_set_attr("/", "rigcal_version", "abc"), ["inspect", "{path}"], ["rig.h5", "rigcal_version", "integer"]),
+        (_set_attr("cameras/cam1", "baseline_m", "abc"), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "number"]),
+        (_set_attr("cameras/cam1", "baseline_m", np.nan), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),
+        (_set_attr("cameras/cam1", "baseline_m", 0.0), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),
+        (_set_attr("cameras/cam1", "width", 32.7), ["inspect", "{path}"], ["camera 'cam1'", "width", "integer"]),
+        (_h5(lambda f: f["cameras"].__setitem__("cam9", h5py.SoftLink("/nowhere"))), ["inspect", "{path}"], ["camera 'cam9'", "cannot be opened"]),
+        (_replace("cameras/cam1/intrinsics", h5py.SoftLink("/nowhere")), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "cannot be read"]),
+        (_h5(_no_frames), ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "no frames"]),
+        (_replace("cameras/cam1/intrinsics", K * [[1], [1], [0]]), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "[0, 0, 1]"]),
+        (_replace("cameras/cam1/intrinsics", K + [[0, 0, 40], [0, 0, 0], [0, 0, 0]]), ["inspect", "{path}"], ["camera 'cam1'", "principal point"]),
+        (_replace("cameras/cam1/world_from_camera", np.diag([1, 1, 1, 1.0]) + np.pad([[1e300], [0], [0]], ((0, 1), (3, 0)))),
+         ["inspect", "{path}"], ["camera 'cam1'", "world_from_camera", "from the world origin"]),
         (None, ["refine", "{dir}/absent.h5"], ["absent.h5", "no such file"]),
         ("junk", ["refine", "{path}"], ["rig.h5", "HDF5"]),
         (_bad_intrinsics, ["refine", "{path}"], ["rig.h5", "camera 'cam1'", "intrinsics"]),

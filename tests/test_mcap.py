@@ -441,6 +441,16 @@ def test_truncated_before_any_depth_says_so(scene, tmp_path):
     assert "no depth image topics" in str(err.value) and "(the file is truncated: it ends <1 % into chunk 1 (at byte 5000;" in str(err.value)
 
 
+def test_a_damaged_header_record_is_one_error(ros2_file, tmp_path):
+    """The header's profile string claims 2 GB (bytes 17-20, after the magic, opcode and record length)."""
+    data = bytearray(ros2_file[0].read_bytes())
+    struct.pack_into("<I", data, 17, 2**31)
+    bad = tmp_path / "bad_header.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="header record cannot be read"):
+        read_mcap(bad)
+
+
 def _chunk_offsets(path: Path) -> list[int]:
     with Container(path) as box:
         return [r.offset - 9 for r in box.layout.records if r.opcode == 0x06 and not box._after_data(r)]

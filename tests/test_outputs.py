@@ -81,12 +81,31 @@ def test_minimal_calibration_form(tmp_path):
         ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": [[1, 0], [0, 1]]}}}, "world_from_sensor"),
         ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": (2 * np.eye(4)).tolist()}}}, "world_from_sensor"),
         ({"format": "rigcal.calibration", "version": 1, "reference": "zz", "sensors": {"a": {"world_from_sensor": np.eye(4).tolist()}}}, "reference"),
+        # Once tracebacks (or taken as numbers): a version or reference of the wrong type, poses as strings or booleans.
+        *(({"format": "rigcal.calibration", "version": v, "sensors": {"a": {"world_from_sensor": np.eye(4).tolist()}}}, "version")
+          for v in ("abc", None, [1], 1.9, True)),
+        ({"format": "rigcal.calibration", "version": 1, "reference": ["a"], "sensors": {"a": {"world_from_sensor": np.eye(4).tolist()}}}, "reference"),
+        ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": [[str(x) for x in r] for r in np.eye(4)]}}}, "world_from_sensor"),
+        ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": [[bool(x) for x in r] for r in np.eye(4)]}}}, "world_from_sensor"),
+        ({"format": "rigcal.calibration", "version": 1, "sensors": {"a": {"world_from_sensor": (np.eye(4) + np.pad([[1e300], [0], [0]], ((0, 1), (3, 0)))).tolist()}}}, "world origin"),
     ],
 )
 def test_bad_calibration_files(tmp_path, doc, field):
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(doc))
     with pytest.raises(InputError, match=field):
+        read_calibration(path)
+
+
+@pytest.mark.parametrize("text", ["[" * 100_000, '{"format": "rigcal.calibration", "version": ' + "9" * 5000 + "}", None])
+def test_calibration_files_json_cannot_hold(tmp_path, text):
+    """Nesting too deep for the parser, an integer of too many digits, a directory: one InputError each."""
+    path = tmp_path / "bad.json"
+    if text is None:
+        path.mkdir()
+    else:
+        path.write_text(text)
+    with pytest.raises(InputError, match="JSON|directory"):
         read_calibration(path)
 
 

@@ -40,31 +40,47 @@ class Calibration:
     source: Path | None = None
 
 
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _matrix(value, file: Path, camera: str, key: str) -> np.ndarray:
+    if not (isinstance(value, list) and all(isinstance(row, list) and all(_is_number(x) for x in row) for row in value)):
+        raise InputError("expected a 4×4 array of numbers", file=file, camera=camera, field=key)
     try:
         m = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError("expected a 4×4 array of numbers", file=file, camera=camera, field=key) from None
     if m.shape != (4, 4):
         raise InputError(f"expected a 4×4 matrix, found shape {m.shape}", file=file, camera=camera, field=key)
     if not poses.is_rigid(m, tol=1e-4):
         raise InputError("is not a rigid transform", file=file, camera=camera, field=key)
+    far = poses.far_position(m)
+    if far:
+        raise InputError(far, file=file, camera=camera, field=key)
     return poses.make_pose(poses.nearest_rotation(m[:3, :3]), m[:3, 3])
 
 
 def read_calibration(path: str | Path) -> Calibration:
     """Read a full or minimal ``calibration.json``."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError("is a directory, expected a calibration.json file", file=path)
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("no such file", file=path) from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except OSError as exc:
+        raise InputError(f"cannot be read ({exc.strerror or exc.__class__.__name__})", file=path) from None
+    except (UnicodeDecodeError, ValueError) as exc:  # json.JSONDecodeError, or an integer of too many digits
         raise InputError(f"not valid JSON ({exc})", file=path) from None
+    except RecursionError:
+        raise InputError("not valid JSON (nested too deeply)", file=path) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise InputError(f"field 'format' must be {FORMAT!r}", file=path, field="format")
-    if int(doc.get("version", 0)) != VERSION:
-        raise InputError(f"unsupported version {doc.get('version')!r} (expected {VERSION})", file=path, field="version")
+    version = doc.get("version")
+    if not (isinstance(version, int) and not isinstance(version, bool)) or version != VERSION:
+        raise InputError(f"unsupported version {version!r} (expected {VERSION})", file=path, field="version")
     sensors = doc.get("sensors")
     if not isinstance(sensors, dict) or not sensors:
         raise InputError("expected an object of sensors", file=path, field="sensors")
@@ -74,7 +90,7 @@ def read_calibration(path: str | Path) -> Calibration:
             raise InputError("missing", file=path, camera=name, field="world_from_sensor")
         world_from_sensor[name] = _matrix(entry["world_from_sensor"], path, name, "world_from_sensor")
     reference = doc.get("reference", next(iter(sensors)))
-    if reference not in sensors:
+    if not isinstance(reference, str) or reference not in sensors:
         raise InputError(f"reference {reference!r} is not one of the sensors", file=path, field="reference")
     extra = {k: v for k, v in doc.items() if k not in ("format", "version", "reference", "sensors")}
     extra["sensor_entries"] = sensors

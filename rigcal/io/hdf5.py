@@ -23,6 +23,11 @@ VERSION = 1
 UNIT_SCALE = {"meters": 1.0, "millimeters": 1e-3}
 
 
+def _h5_reason(exc: Exception) -> str:
+    """HDF5's own words, without its stack: 'Unable to synchronously open object (component not found)'."""
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+
+
 def _attr_str(value) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
@@ -32,6 +37,7 @@ class _CameraReader:
 
     def __init__(self, path: Path, name: str, group: h5py.Group) -> None:
         self.path, self.name, self.group = path, name, group
+        self.at: str | None = None  # the dataset being read, for an error HDF5 itself raises
 
     def fail(self, field: str, message: str) -> InputError:
         return InputError(message, file=self.path, camera=self.name, field=field)
@@ -41,14 +47,31 @@ class _CameraReader:
             raise self.fail(f"attribute '{key}'", "missing")
         value = self.group.attrs[key]
         try:
-            number = int(np.asarray(value).item())
+            number = float(np.asarray(value).item())
         except (TypeError, ValueError):
             raise self.fail(f"attribute '{key}'", f"expected an integer, got {value!r}") from None
+        if not number.is_integer():
+            raise self.fail(f"attribute '{key}'", f"expected an integer, got {value!r}")
+        number = int(number)
         if number <= 0:
             raise self.fail(f"attribute '{key}'", f"must be positive, got {number}")
         return number
 
+    def attr_length(self, key: str) -> float | None:
+        """An optional positive length attribute (metres), or None."""
+        if key not in self.group.attrs:
+            return None
+        value = self.group.attrs[key]
+        try:
+            number = float(np.asarray(value).item())
+        except (TypeError, ValueError):
+            raise self.fail(f"attribute '{key}'", f"expected a number, got {value!r}") from None
+        if not (np.isfinite(number) and number > 0):
+            raise self.fail(f"attribute '{key}'", f"must be a positive length in metres, got {number}")
+        return number
+
     def dataset(self, key: str, shape: tuple | None = None, required: bool = True) -> h5py.Dataset | None:
+        self.at = key
         if key not in self.group:
             if required:
                 raise self.fail(key, "missing dataset")
@@ -77,9 +100,15 @@ class _CameraReader:
             raise self.fail("intrinsics", "contains NaN or infinity")
         if k[0, 0] <= 0 or k[1, 1] <= 0 or k[0, 2] <= 0 or k[1, 2] <= 0:
             raise self.fail("intrinsics", f"fx, fy, cx, cy must be positive, got {k[0,0]}, {k[1,1]}, {k[0,2]}, {k[1,2]}")
+        if not np.allclose(k[2], [0, 0, 1]) or k[1, 0] != 0 or k[0, 1] != 0:
+            raise self.fail("intrinsics", f"expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}")
+        if k[0, 2] >= width or k[1, 2] >= height:
+            raise self.fail(
+                "intrinsics", f"principal point ({k[0, 2]:g}, {k[1, 2]:g}) outside the {width}×{height} image (another resolution's intrinsics?)"
+            )
         intrinsics = Intrinsics.from_matrix(k, width, height)
         model = _attr_str(self.group.attrs["model"]) if "model" in self.group.attrs else None
-        baseline = float(self.group.attrs["baseline_m"]) if "baseline_m" in self.group.attrs else None
+        baseline = self.attr_length("baseline_m")
 
         pooled = self.dataset("pooled_depth", (height, width), required=False)
         raw = self.group.get("raw_frames")
@@ -89,6 +118,8 @@ class _CameraReader:
             raw_reader = _CameraReader(self.path, self.name, raw)
             raw_depth = raw_reader.dataset("depth_map", (None, height, width))
             frame_count = raw_depth.shape[0]
+            if frame_count == 0 and pooled is None:
+                raise self.fail("raw_frames/depth_map", "holds no frames, and there is no pooled_depth")
             raw_conf = raw_reader.dataset("confidence_map", (frame_count, height, width), required=False)
             ts = raw_reader.dataset("timestamp_ns", (frame_count,), required=False)
             stamps = None if ts is None else np.asarray(ts[()], dtype=np.int64)
@@ -119,6 +150,9 @@ class _CameraReader:
             world_from_camera = np.asarray(pose_ds[()], dtype=float)
             if not poses.is_rigid(world_from_camera, tol=1e-4):
                 raise self.fail("world_from_camera", "is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
+            far = poses.far_position(world_from_camera)
+            if far:
+                raise self.fail("world_from_camera", far)
             world_from_camera = poses.make_pose(poses.nearest_rotation(world_from_camera[:3, :3]), world_from_camera[:3, 3])
 
         sensor = Sensor(self.name, intrinsics, model=model, baseline_m=baseline)
@@ -139,7 +173,14 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
         fmt = _attr_str(f.attrs.get("rigcal_format", FORMAT))
         if fmt != FORMAT:
             raise InputError(f"attribute rigcal_format is {fmt!r}, expected {FORMAT!r}", file=path)
-        version = int(f.attrs.get("rigcal_version", VERSION))
+        version = f.attrs.get("rigcal_version", VERSION)
+        try:
+            version = float(np.asarray(version).item())
+        except (TypeError, ValueError):
+            raise InputError(f"attribute rigcal_version must be an integer, got {version!r}", file=path) from None
+        if not version.is_integer():
+            raise InputError(f"attribute rigcal_version must be an integer, got {version:g}", file=path)
+        version = int(version)
         if version > VERSION:
             raise InputError(f"rigcal_version {version} is newer than this rigcal understands ({VERSION})", file=path)
         cams = f.get("cameras")
@@ -147,10 +188,17 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
             raise InputError("no /cameras/<name> groups found", file=path, field="/cameras")
         sensors, observations, initial = {}, {}, {}
         for name in cams:
-            group = cams[name]
+            try:
+                group = cams[name]
+            except (KeyError, OSError) as exc:  # a dangling soft or external link
+                raise InputError(f"cannot be opened ({_h5_reason(exc)})", file=path, camera=name) from None
             if not isinstance(group, h5py.Group):
                 raise InputError("expected a group per camera", file=path, camera=name)
-            sensor, obs, pose = _CameraReader(path, name, group).read()
+            reader = _CameraReader(path, name, group)
+            try:
+                sensor, obs, pose = reader.read()
+            except (KeyError, OSError) as exc:  # a dangling link, a damaged chunk
+                raise InputError(f"cannot be read ({_h5_reason(exc)})", file=path, camera=name, field=reader.at) from None
             sensors[name], observations[name] = sensor, obs
             initial[name] = pose
     ref = reference or next(iter(sensors))

@@ -53,7 +53,10 @@ class Container:
         recs = self.layout.records
         if not recs or recs[0].opcode != Opcode.HEADER:
             raise InputError("not a valid MCAP file (no header record after the magic bytes)", file=path)
-        self.header = Header.read(self._stream(recs[0]))
+        try:
+            self.header = Header.read(self._stream(recs[0]))
+        except Exception as exc:  # noqa: BLE001 - mcap raises EndOfFile, struct/Unicode errors on a damaged header
+            raise InputError(f"not a valid MCAP file (its header record cannot be read: {exc.__class__.__name__})", file=path) from None
         self.profile = self.header.profile
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
