@@ -92,7 +92,7 @@ def _print_errors(errors: dict, title: str) -> None:
 def _print_result(result, written: dict) -> None:
     table = Table(title=f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}")
     for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot, worst axis (°)", "σ trans, worst axis (mm)", "flags"):
-        table.add_column(col, justify="left" if col in ("camera", "flags") else "right")
+        table.add_column(col, justify="left" if col in ("camera", "flags") else "right", overflow="fold")  # wrapped, not cut
     for name in result.rig.names:
         rotation_deg, translation_mm = result.correction(name)
         unc = result.uncertainty.get(name) or {}

@@ -41,8 +41,49 @@ def _fmt(value, digits: int = 3) -> str:
     if isinstance(value, float):
         return f"{value:.{digits}f}"
     if isinstance(value, (list, tuple)):
-        return ", ".join(_fmt(v, digits) for v in value)
+        return ", ".join(_fmt(v, digits) for v in value) if value else "none"
     return _e(value)
+
+
+def _worst(edge: dict, key: str) -> float | None:
+    values = (edge.get("information_std") or {}).get(key)
+    return max(values) if values else None
+
+
+# A pose-graph edge's figures as the report shows them: (header with its unit, how to read it from the entry).
+EDGE_COLUMNS = [
+    ("source", lambda e: e.get("source")),
+    ("target", lambda e: e.get("target")),
+    ("status", lambda e: e.get("status")),
+    ("reason", lambda e: e.get("reason")),
+    ("fitness", lambda e: e.get("fitness")),
+    ("inlier RMS (mm)", lambda e: e.get("rmse_mm")),
+    ("overlap", lambda e: e.get("overlap")),
+    ("sees", lambda e: e.get("observable")),
+    ("σ worst rotation (°)", lambda e: _worst(e, "rotation_deg")),
+    ("σ worst translation (mm)", lambda e: _worst(e, "translation_mm")),
+    ("correction (°)", lambda e: (e.get("correction") or {}).get("rotation_deg")),
+    ("correction (mm)", lambda e: (e.get("correction") or {}).get("translation_mm")),
+    ("graph weight", lambda e: e.get("graph_weight")),
+    ("innovation", lambda e: e.get("innovation")),
+]
+EDGE_LEGEND = (
+    "<p class='legend'>fitness: share of the source's band points that are inliers; overlap: shared floor area over the "
+    "smaller camera's; sees: the directions the pair's geometry determines (world axes); σ: the pair's own "
+    "uncertainty on its worst seen axis; correction: how far the pair moved the source camera; graph weight: the "
+    "robust kernel's weight (1 = fully trusted); innovation: the edge's disagreement with the rest of the graph, "
+    "as a fraction of its 99.9 % bound (above 1 it is rejected). Every figure is in calibration.json.</p>"
+)
+
+
+def edge_table(edges: list[dict]) -> str:
+    """The pose-graph edges with units; a stage whose edges are not pairs of cameras gets its own keys."""
+    if not all("source" in e and "target" in e for e in edges):
+        keys: list[str] = []
+        for edge in edges:
+            keys += [k for k, v in edge.items() if k not in keys and not isinstance(v, dict)]
+        return _table(keys, [[e.get(k) for k in keys] for e in edges], left=2)
+    return _table([h for h, _ in EDGE_COLUMNS], [[get(e) for _, get in EDGE_COLUMNS] for e in edges], left=4) + EDGE_LEGEND
 
 
 def _table(headers: list[str], rows: list[list], left: int = 1) -> str:
@@ -221,10 +262,7 @@ def render_report(result) -> str:
         if rows:
             section += _table(["camera"] + keys, rows)
         if report.edges:
-            ekeys: list[str] = []
-            for edge in report.edges:
-                ekeys += [k for k, v in edge.items() if k not in ekeys and not isinstance(v, dict)]
-            section += "<h4>Pose-graph edges</h4>" + _table(ekeys, [[e.get(k) for k in ekeys] for e in report.edges], left=2)
+            section += "<h4>Pose-graph edges</h4>" + edge_table(report.edges)
         stage_parts.append(section)
 
     figures = "<div class='figs'>" + topdown_svg(result, result.initial_rig, "near-floor points, initial poses") + topdown_svg(

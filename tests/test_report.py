@@ -86,3 +86,18 @@ def test_a_ground_only_run_says_it_levelled_and_did_not_align():
     result = rigcal.refine(Dataset(scene.initial, scene.observations, Path("synthetic.h5")), stage="ground")
     html = render_report(result)
     assert "Every camera was calibrated" not in html and "levelled on the floor" in html and "Yaw and horizontal" in html
+
+
+def test_edge_table_names_its_units_and_reads_the_nested_figures():
+    from rigcal.report import edge_table
+
+    edge = {"source": "cam0", "target": "cam1", "status": "rejected", "reason": "moved 1166 mm", "fitness": 0.33, "rmse_mm": 15.6,
+            "overlap": 0.65, "observable": ["rx", "ty"], "eigenvalues": [3.0, 1.0],
+            "information_std": {"rotation_deg": [0.8, 1.2, 0.5], "translation_mm": [52.6, 9.8, 23.4]},
+            "correction": {"rotation_deg": 7.7, "translation_mm": 1166.1}, "graph_weight": 0.0, "innovation": None}
+    html = edge_table([edge])
+    for header in ("inlier RMS (mm)", "σ worst rotation (°)", "σ worst translation (mm)", "correction (mm)", "innovation"):
+        assert f">{header}<" in html
+    assert ">1.200<" in html and ">52.600<" in html and ">1166.100<" in html and ">rx, ty<" in html
+    assert "eigenvalues" not in html  # the raw information's eigenvalues (mixed units) stay in calibration.json
+    assert "99.9 %" in html

@@ -306,11 +306,13 @@ class IcpStage:
             if weak:
                 entry["unobserved"] = weak
                 ctx.flag(name, "icp_partially_observed")
+                std = dict(zip(("rx", "ry", "rz", "tx", "ty", "tz"), [*ctx.uncertainty[name]["rotation_deg"], *ctx.uncertainty[name]["translation_mm"]]))
+                stated = ", ".join(f"{a} {std[a]:.2f}°" if a[0] == "r" else f"{a} {std[a]:.0f} mm" for a in weak)
                 ctx.warn(
                     STAGE,
-                    f"camera '{name}': the accepted edges do not tie its {', '.join(weak)} (world axes) to the reference "
-                    f"'{ctx.rig.reference}'; there the pose graph keeps to the initial calibration of the whole rig, so "
-                    "these stay about as uncertain as it",
+                    f"camera '{name}': no accepted edge ties its {', '.join(weak)} (world axes) to the reference "
+                    f"'{ctx.rig.reference}'; along these the result keeps to the initial calibration and is only as "
+                    f"good as it (σ {stated})",
                     name,
                 )
         for name in result.unconnected:
