@@ -175,6 +175,10 @@ def refine(
     if export_mcap is not None:
         written["mcap"] = _export_mcap(export_mcap, result, world_frame)
     _print_result(result, written)
+    for flag, value in flags.items():
+        if value is not None and STAGE_FLAGS[flag][0] not in result.stages:
+            out.print(f"[yellow]note[/yellow]: --{flag.replace('_', '-')} applies to the {STAGE_FLAGS[flag][0]} stage, "
+                      f"which this run (--stage {stage}) does not reach: not used")
     if truth_rig is not None:
         _print_truth_errors(result, truth_rig)
 
@@ -377,7 +381,8 @@ def synth(
     scene: Annotated[str, typer.Option(help="furnished, bare, corridor or noise-free")] = "furnished",
     cameras: Annotated[Optional[int], typer.Option(help="number of cameras (default: the scene's)")] = None,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    noise: Annotated[Noise, typer.Option(help="stereo noise level (unbiased: realistic without its static disparity bias)")] = Noise.realistic,
+    noise: Annotated[Optional[Noise], typer.Option(
+        help="stereo noise level (unbiased: realistic without its static disparity bias); default realistic, none for noise-free")] = None,
     frames: Annotated[int, typer.Option(help="raw frames per camera")] = 10,
     width: Annotated[int, typer.Option(help="image width (height keeps 16:9)")] = 1280,
     height: Annotated[Optional[int], typer.Option(help="image height")] = None,
@@ -397,6 +402,9 @@ def synth(
 
     if scene not in SCENES:
         raise InputError(f"unknown scene (choose from {', '.join(SCENES)})", field="--scene")
+    if scene == "noise-free" and noise not in (None, Noise.none):
+        raise InputError(f"the noise-free scene has no noise; for '{noise.value}' noise use --scene furnished", field="--noise")
+    noise = noise or (Noise.none if scene == "noise-free" else Noise.realistic)
     try:
         cfg = SynthConfig(
             scene=scene,

@@ -156,6 +156,13 @@ def test_stage_flags_reach_the_stage_config(monkeypatch, rig_files, tmp_path, ca
     assert config.coarse.initial_rotation_deg == 1.0 and config.coarse.initial_translation_m == 0.025
 
 
+def test_a_flag_of_a_stage_the_run_does_not_reach_is_noted(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "s"), "--width", "320", "--height", "180", "--frames", "1"]) == 0
+    code = main(["refine", str(tmp_path / "s" / "scene.h5"), "--stage", "ground", "--icp-method", "gicp", "-q", "-o", str(tmp_path / "o")])
+    out = " ".join(capsys.readouterr().out.split())
+    assert code == 0 and "--icp-method applies to the icp stage, which this run (--stage ground) does not reach" in out
+
+
 def test_reading_an_hdf5_file_loads_no_mcap_code(rig_files):
     """Telling the input kind apart must not import the MCAP reader (mcap, protobuf, zstd: start-up time)."""
     path = rig_files[0]
@@ -190,6 +197,7 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
     "args, expected",
     [
         (["synth", "{dir}/s", "--cameras", "1"], ["cameras", "greater than or equal to 2"]),
+        (["synth", "{dir}/s", "--scene", "noise-free", "--noise", "strong"], ["--noise", "noise-free scene has no noise"]),
         (["refine", "{path}", "-o", "{dir}/afile"], ["afile", "not a directory"]),
         (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}"], ["--export-mcap", "is a directory"]),
         (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}/afile/x.mcap"], ["x.mcap", "afile", "not a directory"]),
