@@ -46,7 +46,8 @@ def _fmt(value, digits: int = 3) -> str:
 
 
 def _worst(edge: dict, key: str) -> float | None:
-    values = (edge.get("information_std") or {}).get(key)
+    """The largest σ on the axes the pair sees (an unseen axis has none)."""
+    values = [v for v in (edge.get("information_std") or {}).get(key) or [] if v is not None]
     return max(values) if values else None
 
 

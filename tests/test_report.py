@@ -93,7 +93,7 @@ def test_edge_table_names_its_units_and_reads_the_nested_figures():
 
     edge = {"source": "cam0", "target": "cam1", "status": "rejected", "reason": "moved 1166 mm", "fitness": 0.33, "rmse_mm": 15.6,
             "overlap": 0.65, "observable": ["rx", "ty"], "eigenvalues": [3.0, 1.0],
-            "information_std": {"rotation_deg": [0.8, 1.2, 0.5], "translation_mm": [52.6, 9.8, 23.4]},
+            "information_std": {"rotation_deg": [0.8, 1.2, 0.5], "translation_mm": [None, 52.6, 23.4]},  # tx unseen
             "correction": {"rotation_deg": 7.7, "translation_mm": 1166.1}, "graph_weight": 0.0, "innovation": None}
     html = edge_table([edge])
     for header in ("inlier RMS (mm)", "σ worst rotation (°)", "σ worst translation (mm)", "correction (mm)", "innovation"):
