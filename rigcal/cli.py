@@ -262,8 +262,7 @@ def validate(
     for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
         table.add_column(col, justify="left" if col in ("camera", "verdict") else "right")
     for name, c in result.cameras.items():
-        verdict = ("[green]holds[/green]" if c["holds"] else "[yellow]" + ", ".join(c["why"]) + "[/yellow]" if c["holds"] is None
-                   else "[red]moved: " + ", ".join(c["why"]) + "[/red]")
+        verdict = _styled(c["holds"], "holds" if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
         table.add_row(name, f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}",
                       str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
@@ -279,6 +278,12 @@ def validate(
     if result.unchecked:
         out.print(f"[yellow]camera(s) the data could not check: {', '.join(result.unchecked)}[/yellow]")
     raise typer.Exit(1)
+
+
+def _styled(holds: bool | None, text: str, plain: bool = False) -> str:
+    """``text`` coloured by a camera's verdict: holds (green, or ``plain``), not checked (yellow), moved (red)."""
+    colour = ("" if plain else "green") if holds else "yellow" if holds is None else "red"
+    return f"[{colour}]{text}[/{colour}]" if colour else text
 
 
 def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet) -> None:
@@ -298,7 +303,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
                 cells.append("–")  # no frames of the camera in this window
                 continue
             text = f"{c['correction_translation_mm']:.1f} / {c['correction_rotation_deg']:.2f}"
-            cells.append(text if c["holds"] else f"[yellow]{text} (not checked)[/yellow]" if c["holds"] is None else f"[red]{text}[/red]")
+            cells.append(_styled(c["holds"], text + (" (not checked)" if c["holds"] is None else ""), plain=True))
         table.add_row(name, *cells)
     out.print(table)
     for message in replay.warnings:

@@ -100,7 +100,7 @@ class _CameraReader:
             raise self.fail("intrinsics", "contains NaN or infinity")
         if k[0, 0] <= 0 or k[1, 1] <= 0 or k[0, 2] <= 0 or k[1, 2] <= 0:
             raise self.fail("intrinsics", f"fx, fy, cx, cy must be positive, got {k[0,0]}, {k[1,1]}, {k[0,2]}, {k[1,2]}")
-        if not np.allclose(k[2], [0, 0, 1]) or k[1, 0] != 0 or k[0, 1] != 0:
+        if not np.allclose(k[2], [0, 0, 1]) or abs(k[1, 0]) > 1e-9 * k[1, 1] or abs(k[0, 1]) > 1e-9 * k[0, 0]:  # no skew
             raise self.fail("intrinsics", f"expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}")
         if k[0, 2] >= width or k[1, 2] >= height:
             raise self.fail(
