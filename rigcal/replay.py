@@ -36,9 +36,9 @@ class Replay:
         return validation_document(self.moved, self.unchecked, self.warnings, windows=self.windows)
 
 
-def _moved_since_first(first: dict[str, tuple[np.ndarray, float]], now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
+def _moved_since_first(first: dict[str, tuple[np.ndarray, float, np.ndarray]], now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
     """Per camera checked in ``now``, whether it moved since the first window that checked it
-    (``first``: camera -> (world_from_camera, start_s)), and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
+    (``first``: camera -> (world_from_camera, start_s, its σ per axis)), and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
 
     The change is the turn ``R_now · R_firstᵀ`` (world axes) and the camera
     centre's displacement, axis by axis, as ``correction`` measures a camera's
@@ -46,22 +46,28 @@ def _moved_since_first(first: dict[str, tuple[np.ndarray, float]], now, tol: Tol
     lever arm about the world origin: a camera 3 m from it turned by 0.9° would
     read 45 mm more or less than it moved). The static depth bias cancels in it,
     but a direction the data barely sees (along a corridor) still wanders between
-    windows, for every camera alike; so a camera has moved when an axis changed
-    by more than the tolerance plus four times the median change of the other
-    cameras on that axis. If the other cameras all turned together, it was the
-    reference that moved.
+    windows, for every camera alike, and more for a camera that sees it less; so a
+    camera has moved when an axis changed by more than the tolerance plus four
+    times the median change of the other cameras on that axis plus
+    ``change_sigma_share`` of its own σ there (the larger of the two windows').
+    If the other cameras all turned together, it was the reference that moved.
+    On the bench's 18 replays (bench/validation.py) the clean cameras' changes
+    reach at most 0.6 of that limit and the knocked ones at least 1.7 times it;
+    without the σ term a far-side corridor camera's unseen x wandered 25 mm
+    against a limit of 23 (σ 57 mm) and was reported as moved.
     """
-    change = {}
+    change, sigma = {}, {}
     for name, after in now.refined.items():
         if name in first and name not in now.unchecked:
-            before = first[name][0]
+            before, _, sigma_before = first[name]
             turn = after[:3, :3] @ before[:3, :3].T
             change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
+            sigma[name] = np.maximum(sigma_before, _sigma(now, name))
     floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
     moved = {}
     for name, c in change.items():
         others = np.abs([change[m] for m in change if m != name])
-        limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0)
+        limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
         moved[name] = bool(np.any(np.abs(c) > limit))
     non_ref = np.abs([change[m][:3] for m in change if m != reference])
     if reference in change and len(non_ref) >= 2 and np.any(np.median(non_ref, axis=0) > floor[:3]):
@@ -69,6 +75,11 @@ def _moved_since_first(first: dict[str, tuple[np.ndarray, float]], now, tol: Tol
         # translation, e.g. along a corridor, drifts for a whole chain of cameras at once.)
         moved[reference] = True
     return {n: (moved[n], change[n]) for n in change}
+
+
+def _sigma(check, name: str) -> np.ndarray:
+    """A camera's reported σ per axis in one window's check (zeros where none was estimated)."""
+    return np.asarray(check.cameras[name].get("sigma_axes") or np.zeros(6), dtype=float)
 
 
 def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:
@@ -120,7 +131,7 @@ def replay_validate(
             warnings.append(f"window {start:.2f}–{end:.2f} s has no frames of camera(s) {', '.join(absent)}")
         for name in v.refined:
             if name not in v.unchecked:
-                first.setdefault(name, (v.refined[name], start))
+                first.setdefault(name, (v.refined[name], start, _sigma(v, name)))
         for name, (moved_now, change) in _moved_since_first(first, v, tol, calibration.reference).items():
             entry = v.cameras[name]
             entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)

@@ -41,6 +41,12 @@ class Tolerances(BaseModel):
     height_mm: float = Field(10.0, description="largest height of a camera's floor above or below y = 0")
     change_rotation_deg: float = Field(0.3, description="replay: largest change of the correction since the first window")
     change_translation_mm: float = Field(12.0, description="replay: largest change of the correction since the first window")
+    change_sigma_share: float = Field(
+        0.33,
+        ge=0,
+        description="replay: a change may also reach this share of the camera's reported σ on that axis (the random part "
+        "of the σ, which does not cancel between windows as the static bias does)",
+    )
 
 
 @dataclass
@@ -92,6 +98,7 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
         if unc:
             entry["sigma_rotation_deg"] = round(max(unc["rotation_deg"]), 4)
             entry["sigma_translation_mm"] = round(max(unc["translation_mm"]), 2)
+            entry["sigma_axes"] = [round(float(v), 4) for v in (*unc["rotation_deg"], *unc["translation_mm"])]  # rx ry rz (°) tx ty tz (mm)
         floor = (ground.cameras.get(name) or {}).get("correction") if ground else None
         if floor:
             entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)

@@ -126,3 +126,30 @@ def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, t
     assert "cam1" not in doc["windows"][0]["cameras"] and "cam1" in doc["windows"][-1]["cameras"]
     assert any("no frames of camera(s) cam1" in w for w in doc["warnings"])
     assert (tmp_path / "validation.svg").read_text().startswith("<svg")
+
+
+def test_a_change_along_what_a_camera_barely_sees_is_not_a_move():
+    """Between windows the static bias cancels but the random part of a weakly seen axis does not: a far-side
+    corridor camera's x wandered 25 mm (σ 57 mm) while its neighbours moved a few; a 1° turn is still a move."""
+    from types import SimpleNamespace
+
+    from rigcal import poses
+    from rigcal.replay import _moved_since_first
+    from rigcal.validate import Tolerances
+
+    def check(shifts, sigma_x, turned=None):
+        refined = {n: poses.make_pose(poses.so3_exp([0, np.radians(1.0), 0]) if n == turned else np.eye(3), [dx, 0, 0])
+                   for n, dx in shifts.items()}
+        cameras = {n: {"sigma_axes": [0.07, 0.37, 0.07, sigma_x.get(n, 10.0), 10.0, 10.0]} for n in shifts}
+        return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[])
+
+    names = ["cam0", "cam1", "cam2", "cam3", "cam4", "cam5"]
+    before = check(dict.fromkeys(names, 0.0), {})
+    first = {n: (before.refined[n], 0.0, np.array(before.cameras[n]["sigma_axes"])) for n in names}
+    wander = {"cam0": 0.0, "cam1": 0.0087, "cam2": -0.0002, "cam3": 0.0169, "cam4": 0.0029, "cam5": 0.0252}
+    moved = _moved_since_first(first, check(wander, {"cam5": 57.0, "cam3": 36.0, "cam1": 43.0}), Tolerances(), "cam0")
+    assert not any(m for m, _ in moved.values())
+    # The same wander with the σ term left out is what used to be reported as a move.
+    assert _moved_since_first(first, check(wander, {"cam5": 57.0}), Tolerances(change_sigma_share=0.0), "cam0")["cam5"][0]
+    knocked = _moved_since_first(first, check(wander, {"cam5": 57.0, "cam3": 36.0, "cam1": 43.0}, turned="cam2"), Tolerances(), "cam0")
+    assert [n for n, (m, _) in knocked.items() if m] == ["cam2"]
