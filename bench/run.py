@@ -574,7 +574,12 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  fine-stage starts flipped, and the second round's bands fell into other voxels). Started at the truth,",
               "  the pose graph's initial-calibration prior sits at the truth too, which helps where the edges see little:",
               "  the corridor from 1°/2.5 cm started at the truth went from 58.6 to 38.1 mm when that prior came in",
-              "  (b7ce880), from the initial guess from 42.9 to 45.8 mm.",
+              "  (b7ce880), from the initial guess from 42.9 to 45.8 mm. Voxel grids fixed to each camera instead of the",
+              "  world (tried after b7ce880, not kept) make the two starts sample the same band points: the furnished and",
+              "  bare-room ratios all came within 0.99–1.04× (bare from 1°/2.5 cm 1.27× → 1.00×), but the corridor got",
+              "  worse from both starts (1°/2.5 cm 45.8 → 59.9 mm, 3°/10 cm 37.5 → 54.4 mm, seed 4 from 1°/2.5 cm",
+              "  24.6 → 35.3 mm) and furnished from 1°/2.5 cm went 0.102° → 0.149°: which points are sampled moves",
+              "  these results by as much as where the registration starts.",
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
               "  along-corridor offset is barely observed, and cameras on opposite sides see opposite walls, so the offset",
               "  across the corridor between the two sides can be unobserved altogether (seeds 2 and 4) and the far side's",
@@ -592,13 +597,18 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  the reference, and are reported and left as the ground stage put them. NYU's result depends on which",
               "  pairs are rejected for moving implausibly far (its edges move by 1–7°), which small changes flip: 2.4° /",
               "  119 mm before the bands pooled every pixel of its 2×2 blocks, 2.4–2.5° / 101–123 mm with the voxel",
-              f"  size nudged by ±1 mm{nyu_now}.",
+              f"  size nudged by ±1 mm{nyu_now}. NYU's 235 mm is the other frames against f1, the reference: full-frame",
+              "  point-to-plane ICP on all depth nearer than 4 m, started at the data set's poses, moves f3, f4 and f5",
+              "  against f2 by 0.5–1.1° / 14–22 mm, but f2–f5 against f1 by 1.5–4.2° / 22–139 mm (to 8 m:",
+              "  2.1–3.4° / 106–323 mm), the same direction as rigcal's edges: the data set's pose of f1 is the one its",
+              "  depth disagrees with.",
               "- **8× faster than the recipe**: the recipe here shares rigcal's own reading, ground stage and band",
-              "  extraction, and a whole process spends about 1 s outside the computation (interpreter, imports, the",
+              "  extraction, and a whole process spends 0.5–1 s outside the computation (interpreter, imports, the",
               "  report); rigcal's own computation is two registration rounds (the second measures every pair again",
               "  where the first pose graph put it), which buys the basin rows above.",
               "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
-              "  only relative to it."]
+              "  only relative to it. The 5 s target was met at speed index 0.71 (the whole process at 3.6 s at most) and",
+              "  not at 1.32 (b7ce880's run, another day's machine: up to 6.4 s, the bare room slowest)."]
     return lines
 
 
