@@ -487,6 +487,22 @@ def test_damaged_chunk_that_defined_channels_loses_only_its_own_messages(scene, 
     assert counts == [3, 4, 4]  # the camera whose channels that chunk introduced keeps its later frames
 
 
+def test_a_tf_lost_in_a_damaged_chunk_is_told_as_such(scene, tmp_path):
+    """/tf_static is written once, at the start: with the first chunk damaged, 'no tf' says the damage may be why."""
+    path = tmp_path / "full.mcap"
+    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
+    with Container(path) as box:
+        first = [r for r in box.layout.records if r.opcode == 0x06][0]
+    data = bytearray(path.read_bytes())
+    mid = first.offset + first.length // 2
+    data[mid : mid + 64] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError) as err:
+        read_mcap(bad)
+    assert "damaged chunk(s) of the file were skipped" in str(err.value), str(err.value)
+
+
 def _strip_summary(src: Path, dst: Path) -> None:
     """Copy an MCAP up to its DataEnd record and close it with a footer that has no summary."""
     data = src.read_bytes()

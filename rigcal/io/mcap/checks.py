@@ -46,7 +46,11 @@ def ros1_error(box: Container, p: Pass) -> InputError:
 def with_health(box: Container, message: str) -> str:
     """``message`` with the file's truncation or damage, when that may explain it."""
     notes = [n for n in box.health_notes() if n.startswith(("truncated", "damaged"))]
-    return message + (f" (the file is {notes[0].replace(': the file ', ': it ', 1)})" if notes else "")
+    if notes:
+        return message + f" (the file is {notes[0].replace(': the file ', ': it ', 1)})"
+    if box.chunks_bad:
+        return message + f" ({box.chunks_bad} damaged chunk(s) of the file were skipped, which may have held it)"
+    return message
 
 
 def check_usable(box: Container, p: Pass) -> None:

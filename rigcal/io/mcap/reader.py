@@ -163,6 +163,7 @@ def read_mcap(
             ros_pose = graph.lookup(world_frame, fid)
             if ros_pose is None:
                 err = unreachable(graph, world_frame, fid, name, path)
+                err = InputError(with_health(box, err.message), file=err.file, camera=err.camera, field=err.field)
                 if require_tf:
                     raise err
                 box.warnings.append(f"{err.message} (camera '{name}': no initial extrinsic)")
