@@ -48,6 +48,15 @@ class Container:
             raise InputError("no such file", file=path) from None
         except OSError as exc:
             raise InputError(f"cannot be opened ({exc.strerror or exc.__class__.__name__})", file=path) from None
+        try:
+            self._open()
+        except BaseException:
+            self.f.close()  # a file refused as not MCAP is not left open
+            raise
+
+    def _open(self) -> None:
+        """Locate the records, read the header, the statistics and the summary's schemas and channels."""
+        path = self.path
         self.f.seek(0, io.SEEK_END)
         self.layout = scan(self.f, self.f.tell(), path)
         recs = self.layout.records
