@@ -294,7 +294,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
     table = Table(title=f"replay of {input}: correction per window (mm / °)")
     table.add_column("camera")
     for w in replay.windows:
-        table.add_column(f"{w['start_s']:.1f}–{w['end_s']:.1f} s", justify="right")
+        table.add_column(f"{w['start_s']:.2f}–{w['end_s']:.2f} s", justify="right")  # as the progress lines say
     for name in cal.world_from_sensor:
         cells = []
         for w in replay.windows:

@@ -170,25 +170,39 @@ def replay_validate(
     return Replay(not moved and not unchecked, results, moved, warnings, unchecked)
 
 
-def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
-    """Correction (mm) of every camera over time: flat near zero while the calibration holds."""
+def replay_svg(replay: Replay, width: int = 640, height: int = 260, limit_mm: float | None = None) -> str:
+    """Correction (mm) of every camera over time: flat near zero while the calibration holds.
+
+    A window where a camera did not hold is ringed in red, one it could not check in grey; the dashed line
+    is the correction limit (``Tolerances.translation_mm``).
+    """
     from .report import PALETTE
 
+    limit_mm = Tolerances().translation_mm if limit_mm is None else limit_mm
     names = list(dict.fromkeys(n for w in replay.windows for n in w["cameras"]))
     t_max = max((w["end_s"] for w in replay.windows), default=1.0) or 1.0
-    y_max = max([10.0] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])
-    x = lambda t: 50 + (width - 70) * t / t_max  # noqa: E731
+    y_max = max([10.0, 1.2 * limit_mm] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])
+    x = lambda t: 50 + (width - 130) * t / t_max  # noqa: E731
     y = lambda v: height - 30 - (height - 50) * v / y_max  # noqa: E731
     parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{width}' height='{height}' font-family='sans-serif' font-size='11'>",
-             f"<line x1='50' y1='{y(0)}' x2='{width - 20}' y2='{y(0)}' stroke='#999'/>",
+             f"<line x1='50' y1='{y(0)}' x2='{width - 80}' y2='{y(0)}' stroke='#999'/>",
+             f"<line x1='50' y1='{y(limit_mm):.1f}' x2='{width - 80}' y2='{y(limit_mm):.1f}' stroke='#b42318' stroke-dasharray='4 3'/>",
+             f"<text x='52' y='{y(limit_mm) - 3:.1f}' fill='#b42318'>correction limit {limit_mm:g} mm</text>",
              f"<text x='5' y='{y(y_max) + 4}'>{y_max:.0f} mm</text><text x='5' y='{y(0) + 4}'>0</text>",
-             f"<text x='{width / 2 - 40}' y='{height - 8}'>time (s) → {t_max:.1f}</text>"]
+             f"<text x='5' y='14'>correction (mm) per window</text>",
+             f"<text x='{width / 2 - 60}' y='{height - 8}'>time (s), 0 → {t_max:.2f}</text>"]
     for i, name in enumerate(names):
         colour = PALETTE[i % len(PALETTE)]
-        pts = " ".join(f"{x((w['start_s'] + w['end_s']) / 2):.1f},{y(w['cameras'][name]['correction_translation_mm']):.1f}"
-                       for w in replay.windows if name in w["cameras"])
-        parts.append(f"<polyline points='{pts}' fill='none' stroke='{colour}' stroke-width='2'/>")
-        parts.append(f"<text x='{width - 80}' y='{20 + 14 * i}' fill='{colour}'>{name}</text>")
+        seen = [w for w in replay.windows if name in w["cameras"]]
+        xy = [(x((w["start_s"] + w["end_s"]) / 2), y(w["cameras"][name]["correction_translation_mm"])) for w in seen]
+        parts.append(f"<polyline points='{' '.join(f'{a:.1f},{b:.1f}' for a, b in xy)}' fill='none' stroke='{colour}' stroke-width='2'/>")
+        for (a, b), w in zip(xy, seen):
+            holds = w["cameras"][name]["holds"]
+            if not holds:
+                ring = "#b42318" if holds is False else "#888"
+                parts.append(f"<circle cx='{a:.1f}' cy='{b:.1f}' r='5' fill='none' stroke='{ring}' stroke-width='2'/>")
+        moved = " (moved)" if name in replay.moved else ""
+        parts.append(f"<text x='{width - 75}' y='{20 + 14 * i}' fill='{colour}'>{name}{moved}</text>")
     parts.append("</svg>")
     return "".join(parts)
 

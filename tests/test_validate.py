@@ -59,7 +59,9 @@ def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     # (the translation of now·first⁻¹ would add the turn's lever arm about the world origin).
     assert doc["moved"]["cam2"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)
     assert doc["moved"]["cam2"]["translation_mm"] == pytest.approx(20.0, abs=6.0)
-    assert (tmp_path / "validation.svg").read_text().startswith("<svg")
+    svg = (tmp_path / "validation.svg").read_text()
+    assert svg.startswith("<svg") and "correction limit 25 mm" in svg and "cam2 (moved)" in svg
+    assert "<circle" in svg and "stroke='#b42318' stroke-width='2'/>" in svg  # the knocked window ringed in red
     assert meta["knock"]["camera"] == "cam2"
 
 
