@@ -260,7 +260,7 @@ def validate(
     result = run_validate(dataset, cal, stage=stage, progress=_progress_printer(not quiet))
     table = Table(title=f"validation of {calibration} on {input}")
     for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
-        table.add_column(col, justify="left" if col in ("camera", "verdict") else "right")
+        table.add_column(col, justify="left" if col in ("camera", "verdict") else "right", overflow="fold")
     for name, c in result.cameras.items():
         verdict = _styled(c["holds"], "holds" if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
         table.add_row(name, f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}",
@@ -295,7 +295,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
     table.add_column("camera")
     for w in replay.windows:
         table.add_column(f"{w['start_s']:.2f}–{w['end_s']:.2f} s", justify="right")  # as the progress lines say
-    for name in cal.world_from_sensor:
+    for name in (n for n in cal.world_from_sensor if any(n in w["cameras"] for w in replay.windows)):  # the recording's
         cells = []
         for w in replay.windows:
             c = w["cameras"].get(name)

@@ -63,7 +63,7 @@ def is_rigid(pose: np.ndarray, tol: float = 1e-6) -> bool:
     )
 
 
-MAX_POSITION_M = 1.0e6  # a rig's world is a room or a site: further out the voxel grids run out of cell indices
+MAX_POSITION_M = 1.0e7  # map coordinates reach this (UTM northings); further out a position is no camera's
 
 
 def far_position(pose: np.ndarray) -> str | None:

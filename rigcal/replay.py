@@ -114,7 +114,6 @@ def replay_validate(
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors = [], [], {}, []
-    names = list(calibration.world_from_sensor)
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
@@ -125,10 +124,9 @@ def replay_validate(
             errors.append(exc)
             warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {exc}")
             continue
-        warnings += [w for w in dataset.warnings + v.warnings if w not in warnings]
-        absent = [n for n in names if n not in v.cameras]
-        if absent:
-            warnings.append(f"window {start:.2f}–{end:.2f} s has no frames of camera(s) {', '.join(absent)}")
+        for w in dataset.warnings + v.warnings:
+            if w not in warnings:
+                warnings.append(w)
         for name in v.refined:
             if name not in v.unchecked:
                 first.setdefault(name, (v.refined[name], start, _sigma(v, name)))
@@ -144,6 +142,13 @@ def replay_validate(
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
     if not results:
         raise errors[0]
+    # The recording's cameras (a calibration may hold more), in the calibration's order.
+    seen = {n for w in results for n in w["cameras"]}
+    names = [n for n in calibration.world_from_sensor if n in seen]
+    for w in results:
+        absent = [n for n in names if n not in w["cameras"]]
+        if absent:
+            warnings.append(f"window {w['start_s']:.2f}–{w['end_s']:.2f} s has no frames of camera(s) {', '.join(absent)}")
 
     moved: dict[str, dict[str, Any]] = {}
     for name in names:

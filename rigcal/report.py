@@ -77,9 +77,9 @@ EDGE_LEGEND = (
 )
 
 
-def edge_table(edges: list[dict]) -> str:
-    """The pose-graph edges with units; a stage whose edges are not pairs of cameras gets its own keys."""
-    if not all("source" in e and "target" in e for e in edges):
+def edge_table(edges: list[dict], stage: str = "icp") -> str:
+    """The icp stage's pose-graph edges with units; another stage's edges get a table of their own keys."""
+    if stage != "icp":
         keys: list[str] = []
         for edge in edges:
             keys += [k for k, v in edge.items() if k not in keys and not isinstance(v, dict)]
@@ -263,7 +263,7 @@ def render_report(result) -> str:
         if rows:
             section += _table(["camera"] + keys, rows)
         if report.edges:
-            section += "<h4>Pose-graph edges</h4>" + edge_table(report.edges)
+            section += "<h4>Pose-graph edges</h4>" + edge_table(report.edges, report.name)
         stage_parts.append(section)
 
     figures = "<div class='figs'>" + topdown_svg(result, result.initial_rig, "near-floor points, initial poses") + topdown_svg(

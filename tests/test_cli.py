@@ -69,6 +69,20 @@ def _no_frames(f):
     raw["depth_map"] = np.zeros((0, 24, 32), dtype=np.float32)
 
 
+def _damaged_chunk(path):
+    """cam1's depth only in gzip-chunked raw frames, the first chunk's bytes flipped: HDF5's filter fails."""
+    with h5py.File(path, "r+") as f:
+        cam = f["cameras/cam1"]
+        frames = cam["raw_frames/depth_map"][()]
+        for key in ("pooled_depth", "pooled_confidence", "raw_frames/depth_map"):
+            del cam[key]
+        cam["raw_frames"].create_dataset("depth_map", data=frames, chunks=(1, 24, 32), compression="gzip")
+        offset, size = cam["raw_frames/depth_map"].id.get_chunk_info(0).byte_offset, cam["raw_frames/depth_map"].id.get_chunk_info(0).size
+    data = bytearray(path.read_bytes())
+    data[offset + size // 2 : offset + size // 2 + 16] = bytes(b ^ 0xFF for b in data[offset + size // 2 : offset + size // 2 + 16])
+    path.write_bytes(bytes(data))
+
+
 K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
 
 
@@ -84,6 +98,7 @@ K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
         (_h5(lambda f: f["cameras"].__setitem__("cam9", h5py.SoftLink("/nowhere"))), ["inspect", "{path}"], ["camera 'cam9'", "cannot be opened"]),
         (_replace("cameras/cam1/intrinsics", h5py.SoftLink("/nowhere")), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "cannot be read"]),
         (_h5(_no_frames), ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "no frames"]),
+        (_damaged_chunk, ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "cannot be read"]),
         (_replace("cameras/cam1/intrinsics", K * [[1], [1], [0]]), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "[0, 0, 1]"]),
         (_replace("cameras/cam1/intrinsics", K + [[0, 0, 40], [0, 0, 0], [0, 0, 0]]), ["inspect", "{path}"], ["camera 'cam1'", "principal point"]),
         (_replace("cameras/cam1/world_from_camera", np.diag([1, 1, 1, 1.0]) + np.pad([[1e300], [0], [0]], ((0, 1), (3, 0)))),

@@ -716,7 +716,7 @@ def test_icp_is_a_registered_stage_with_documented_config():
     [{"fine": {"levels": [0.0]}}, {"fine": {"levels": [-1.0, 1.0]}}, {"coarse": {"voxel_sizes": [0.0]}},
      {"fine": {"max_correspondence": [-0.1]}}, {"band": {"voxel_size": float("inf")}}, {"graph": {"prior_std_deg": float("nan")}},
      # damping or truncation that holds a camera still better than the flag limits would freeze it unflagged
-     {"graph": {"unobserved_rotation_deg": 1e-9}}, {"graph": {"unobserved_translation_m": 0.05}},
+     {"graph": {"unobserved_rotation_deg": 1e-9}}, {"graph": {"unobserved_rotation_deg": 1.6}}, {"graph": {"unobserved_translation_m": 0.05}},
      {"graph": {"solve_max_std_mm": 1e-4}}, {"graph": {"observed_max_rotation_deg": 20.0}}],
 )
 def test_icp_config_refuses_bad_sizes_and_limits_that_would_freeze_a_camera_unflagged(section):

@@ -81,6 +81,12 @@ def test_a_depth_topic_that_is_not_depth_is_named():
     warnings = unused_depth(SimpleNamespace(topics=topics, infos=infos), chosen={"cam0_optical_frame": "/cam0/depth"})
     assert len(warnings) == 2 and "/cam1/depth/depth_registered" in warnings[0] and "rgb8" in warnings[0]
     assert "camera 'cam1'" in warnings[1] and "left out" in warnings[1]
+    # A device with depth on a topic of its own is not warned about: an Azure Kinect's colour image registered
+    # to depth, a RealSense's depth CameraInfo beside its aligned depth (another frame_id).
+    topics = {"/k4a/rgb_to_depth/image_raw": SimpleNamespace(topic="/k4a/rgb_to_depth/image_raw", role="image", note="encoding bgra8 is not depth")}
+    infos = [SimpleNamespace(topic="/camera/depth/camera_info", frame_id="camera_depth_optical_frame")]
+    chosen = {"depth_camera_link": "/k4a/depth/image_raw", "camera_color_optical_frame": "/camera/aligned_depth_to_color/image_raw"}
+    assert unused_depth(SimpleNamespace(topics=topics, infos=infos), chosen) == []
 
 
 def assert_same_rig(ds, scene, atol=1e-9):

@@ -101,3 +101,10 @@ def test_edge_table_names_its_units_and_reads_the_nested_figures():
     assert ">1.200<" in html and ">52.600<" in html and ">1166.100<" in html and ">rx, ty<" in html
     assert "eigenvalues" not in html  # the raw information's eigenvalues (mixed units) stay in calibration.json
     assert "99.9 %" in html
+
+
+def test_another_stages_edges_keep_their_own_keys():
+    from rigcal.report import edge_table
+
+    html = edge_table([{"source": "a", "target": "b", "score": 3.5, "information_std": [1, 2]}], stage="mystage")
+    assert ">score<" in html and ">3.500<" in html and "inlier RMS" not in html

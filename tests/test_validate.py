@@ -121,10 +121,13 @@ def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, t
     late = tmp_path / "late.mcap"
     filter_mcap(full, late, lambda topic, t: not (topic.startswith("/cam1/") and "camera_info" not in topic and t < middle))
     truth = tmp_path / "truth.json"
-    truth.write_text(json.dumps(truth_json(scene)))
+    calibration = truth_json(scene)
+    calibration["sensors"]["cam9"] = calibration["sensors"]["cam1"]  # a camera the recording does not have: not judged
+    truth.write_text(json.dumps(calibration))
     code = main(["validate", str(late), "--calibration", str(truth), "--windows", "4", "-o", str(tmp_path), "-q"])
     doc = json.loads((tmp_path / "validation.json").read_text())
-    assert code == 0 and doc["verdict"] == "holds", doc["warnings"]
+    assert code == 0 and doc["verdict"] == "holds" and doc["unchecked"] == [], doc["warnings"]
+    assert len(doc["warnings"]) == len(set(doc["warnings"])) and not any("cam9" in w for w in doc["warnings"])
     assert "cam1" not in doc["windows"][0]["cameras"] and "cam1" in doc["windows"][-1]["cameras"]
     assert any("no frames of camera(s) cam1" in w for w in doc["warnings"])
     assert (tmp_path / "validation.svg").read_text().startswith("<svg")

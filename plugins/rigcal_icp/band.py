@@ -160,12 +160,17 @@ def select_band(
     return BandPoints(world, np.asarray(cam.sigma)[keep], pts[keep, 2], world_from_camera[:3, 3].copy(), focal_baseline)
 
 
-_OFFSET = 1 << 20  # voxel indices within ±2^20 cells (±40 km at 4 cm)
+_BITS = 21  # cell indices per axis, counted from the cloud's own lowest cell: 2^21 cells (84 km at 4 cm) of extent
 
 
 def _voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
-    cells = np.floor(points / size).astype(np.int64) + _OFFSET
-    return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+    """One int64 per voxel, ordered as the (x, y, z) cell indices; relative to the lowest cell, so a rig far
+    from its world's origin (map coordinates) packs as well as one at it."""
+    cells = np.floor(points / size).astype(np.int64)
+    cells -= cells.min(axis=0)
+    if cells.max(initial=0) >= 1 << _BITS:
+        raise ValueError(f"a cloud {cells.max() * size:.0f} m across does not fit the voxel keys")
+    return (cells[:, 0] << (2 * _BITS)) | (cells[:, 1] << _BITS) | cells[:, 2]
 
 
 def voxel_average(points: np.ndarray, values: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -213,6 +213,9 @@ class EdgeConfig(_Strict):
     )
 
 
+DAMPING_MARGIN = 3.0  # the graph's damping at least this many times the flag limits (see GraphConfig)
+
+
 class GraphConfig(_Strict):
     """The pose graph: reference fixed, edges weighted by information, soft gravity prior."""
 
@@ -264,11 +267,18 @@ class GraphConfig(_Strict):
     @model_validator(mode="after")
     def _flags_cover_what_is_held(self) -> "GraphConfig":
         """What the damping and the truncated solve hold still must read as worse known than the flag limits,
-        or a camera would be frozen where no edge sees it and not flagged."""
+        or a camera would be frozen where no edge sees it and not flagged.
+
+        The damping D adds 1/D² to every direction's information, so a direction is flagged when what the
+        edges give is below 1/L² − 1/D² (L the flag limit): at D = 3 L that hides edges up to 6 % worse than L;
+        at D = 1.07 L (1.6° against 1.5°) it hid edges 2.8 times worse, and their cameras went unflagged.
+        """
         rotation_mm = 1000.0 * math.radians(self.observed_max_rotation_deg)  # at 1 m, as solve_max_std_mm counts it
         for held, limit, what in (
-            (self.unobserved_rotation_deg, self.observed_max_rotation_deg, "unobserved_rotation_deg (°) must exceed observed_max_rotation_deg"),
-            (1000.0 * self.unobserved_translation_m, self.observed_max_translation_mm, "unobserved_translation_m (in mm) must exceed observed_max_translation_mm"),
+            (self.unobserved_rotation_deg, DAMPING_MARGIN * self.observed_max_rotation_deg,
+             f"unobserved_rotation_deg (°) must be at least {DAMPING_MARGIN:g} × observed_max_rotation_deg"),
+            (1000.0 * self.unobserved_translation_m, DAMPING_MARGIN * self.observed_max_translation_mm,
+             f"unobserved_translation_m (in mm) must be at least {DAMPING_MARGIN:g} × observed_max_translation_mm"),
             (self.solve_max_std_mm, max(self.observed_max_translation_mm, rotation_mm), "solve_max_std_mm must be at least the flag limits "
              "(observed_max_translation_mm, observed_max_rotation_deg at 1 m)"),
         ):

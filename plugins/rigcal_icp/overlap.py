@@ -72,7 +72,7 @@ def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple
     if config.max_partners is None:
         return enough, skipped
     kept = _limit_partners(enough, names, config.max_partners)
-    skipped += [Skipped(p, f"both cameras have {config.max_partners} better-overlapping partners (overlap.max_partners)")
+    skipped += [Skipped(p, f"both cameras already have {config.max_partners} or more partners (overlap.max_partners)")
                 for p in enough if p not in kept]
     return kept, skipped
 

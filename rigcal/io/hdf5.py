@@ -70,6 +70,11 @@ class _CameraReader:
             raise self.fail(f"attribute '{key}'", f"must be a positive length in metres, got {number}")
         return number
 
+    def load(self, ds: h5py.Dataset, field: str, dtype=None) -> np.ndarray:
+        """The data of ``ds``; ``field`` names it if HDF5 fails to read it (a damaged chunk)."""
+        self.at = field
+        return np.asarray(ds[()], dtype=dtype)
+
     def dataset(self, key: str, shape: tuple | None = None, required: bool = True) -> h5py.Dataset | None:
         self.at = key
         if key not in self.group:
@@ -95,7 +100,7 @@ class _CameraReader:
             raise self.fail("attribute 'depth_units'", f"unknown unit {units!r} (expected 'meters' or 'millimeters')")
         scale = UNIT_SCALE[units]
 
-        k = np.asarray(self.dataset("intrinsics", (3, 3))[()], dtype=float)
+        k = self.load(self.dataset("intrinsics", (3, 3)), "intrinsics", float)
         if not np.all(np.isfinite(k)):
             raise self.fail("intrinsics", "contains NaN or infinity")
         if k[0, 0] <= 0 or k[1, 1] <= 0 or k[0, 2] <= 0 or k[1, 2] <= 0:
@@ -122,19 +127,19 @@ class _CameraReader:
                 raise self.fail("raw_frames/depth_map", "holds no frames, and there is no pooled_depth")
             raw_conf = raw_reader.dataset("confidence_map", (frame_count, height, width), required=False)
             ts = raw_reader.dataset("timestamp_ns", (frame_count,), required=False)
-            stamps = None if ts is None else np.asarray(ts[()], dtype=np.int64)
+            stamps = None if ts is None else self.load(ts, "raw_frames/timestamp_ns", np.int64)
         conf_ds = self.dataset("pooled_confidence", (height, width), required=False)
 
         if pooled is not None:
-            depth = np.asarray(pooled[()], dtype=np.float32)
-            confidence = None if conf_ds is None else np.asarray(conf_ds[()], dtype=np.float32)
+            depth = self.load(pooled, "pooled_depth", np.float32)
+            confidence = None if conf_ds is None else self.load(conf_ds, "pooled_confidence", np.float32)
         elif raw_depth is not None:
-            frames = np.asarray(raw_depth[()], dtype=np.float32)
+            frames = self.load(raw_depth, "raw_frames/depth_map", np.float32)
             depth = pool_median(frames)
             if conf_ds is not None:
-                confidence = np.asarray(conf_ds[()], dtype=np.float32)
+                confidence = self.load(conf_ds, "pooled_confidence", np.float32)
             elif raw_conf is not None:
-                confidence = pool_confidence(np.asarray(raw_conf[()]), frames)
+                confidence = pool_confidence(self.load(raw_conf, "raw_frames/confidence_map"), frames)
             else:
                 confidence = None
         else:
@@ -147,7 +152,7 @@ class _CameraReader:
         pose_ds = self.dataset("world_from_camera", (4, 4), required=False)
         world_from_camera = None
         if pose_ds is not None:
-            world_from_camera = np.asarray(pose_ds[()], dtype=float)
+            world_from_camera = self.load(pose_ds, "world_from_camera", float)
             if not poses.is_rigid(world_from_camera, tol=1e-4):
                 raise self.fail("world_from_camera", "is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
             far = poses.far_position(world_from_camera)

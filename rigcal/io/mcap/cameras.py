@@ -60,15 +60,27 @@ def choose_depth_topics(p: Pass) -> dict[str, str]:
     return chosen
 
 
+def _namespace(topic: str) -> str:
+    """A topic's first name component: the device's namespace in ROS drivers (/zed, /camera, /cam1)."""
+    return topic.strip("/").split("/", 1)[0]
+
+
 def unused_depth(p: Pass, chosen: dict[str, str]) -> list[str]:
     """Warnings for what looks like a depth camera but gives no depth: a topic named depth whose
-    encoding is not depth, a depth CameraInfo whose frame has no depth images (that camera is left out)."""
+    encoding is not depth, a depth CameraInfo whose frame has no depth images (that camera is left out).
+
+    Only in a namespace with no depth images at all: a device that gives depth on another topic of
+    its own (a RealSense's aligned depth beside /camera/depth/camera_info, an Azure Kinect's
+    rgb_to_depth colour image) is a camera of the rig already.
+    """
+    served = {_namespace(topic) for topic in chosen.values()}
     out = []
     for t in p.topics.values():
-        if "depth" in t.topic.lower() and "confidence" not in t.topic.lower() and t.role == "image" and t.note:
+        named_depth = "depth" in t.topic.lower() and "confidence" not in t.topic.lower()
+        if named_depth and t.role == "image" and t.note and _namespace(t.topic) not in served:
             out.append(f"topic {t.topic} looks like depth but {t.note}: not used")
     for topic, fid in sorted({(i.topic, i.frame_id.lstrip("/")) for i in p.infos}):
-        if "depth" in topic.lower() and fid not in chosen:
+        if "depth" in topic.lower() and fid not in chosen and _namespace(topic) not in served:
             out.append(
                 f"camera '{camera_name(fid)}': {topic} describes a depth camera (frame '{fid}') but no depth images "
                 "with that frame_id were found: the camera is left out"
