@@ -990,3 +990,32 @@ def test_gicp_option(noise_free_small):
         results[method] = _worst(ctx, scene)
     assert results["gicp"].rotation_deg < max(1.5 * results["point_to_plane"].rotation_deg, 0.06)
     assert results["gicp"].translation_mm < max(1.5 * results["point_to_plane"].translation_mm, 4.0)
+
+
+@pytest.mark.parametrize("offset", [[0.0, 0.0, 6.0e4], [3.5e5, 0.0, 5.4e6]])
+def test_a_rig_in_map_coordinates_calibrates_as_at_the_origin(noise_free_small, offset):
+    """Moved 60 km or 5.4e6 m (a UTM northing) from the world origin, the rig is calibrated as well as at the
+    origin. (A shifted voxel grid samples other points, which moves this small scene's result by 1.5-1.9 mm
+    at 1 km to 1000 km alike.)"""
+    import rigcal
+
+    scene, _ = noise_free_small
+    shift = poses.make_pose(np.eye(3), offset)
+    far = scene.initial.with_poses({n: shift @ p for n, p in scene.initial.world_from_camera.items()})
+    result = rigcal.refine(Dataset(far, scene.observations, Path("synthetic")), stage="icp")
+    back = result.rig.with_poses({n: poses.invert(shift) @ p for n, p in result.rig.world_from_camera.items()})
+    errors = evaluate.camera_errors(back, scene.truth)
+    worst = evaluate.CameraError(*(max(getattr(e, f) for e in errors.values()) for f in ("rotation_deg", "translation_mm", "gravity_deg", "height_mm")))
+    assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0, worst  # as test_stage_noise_free_small
+    assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5, worst
+
+
+@pytest.mark.parametrize("offset", [0.0, 6.0e4, 5.4e6])
+def test_voxel_keys_tell_every_cell_apart_far_from_the_origin(offset):
+    """They once packed absolute cell indices in 21 bits: beyond about 42 km at 4 cm the z index ran into
+    the y bits, and cells 4 cm apart in height shared a key."""
+    from rigcal_icp.band import _voxel_keys
+
+    points = np.random.default_rng(0).uniform(-3.0, 3.0, (20000, 3)) + offset
+    cells = np.unique(np.floor(points / 0.04).astype(np.int64), axis=0)
+    assert len(np.unique(_voxel_keys(points, 0.04))) == len(cells)
