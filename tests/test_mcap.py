@@ -477,17 +477,22 @@ def test_damaged_record_framing_resumes_from_the_chunk_index(scene, tmp_path):
     assert_same_rig(ds, scene)
 
 
-def test_damaged_chunk_that_defined_channels_loses_only_its_own_messages(scene, tmp_path):
+def _with_damaged_chunk(scene, tmp_path: Path, k: int) -> Path:
+    """The scene's recording (256 kB uncompressed chunks) with 64 bytes in the middle of chunk ``k`` zeroed."""
     path = tmp_path / "full.mcap"
     write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
     with Container(path) as box:
-        second = [r for r in box.layout.records if r.opcode == 0x06][1]
+        chunk = [r for r in box.layout.records if r.opcode == 0x06][k]
     data = bytearray(path.read_bytes())
-    mid = second.offset + second.length // 2
+    mid = chunk.offset + chunk.length // 2
     data[mid : mid + 64] = bytes(64)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    ds = read_mcap(bad)
+    return bad
+
+
+def test_damaged_chunk_that_defined_channels_loses_only_its_own_messages(scene, tmp_path):
+    ds = read_mcap(_with_damaged_chunk(scene, tmp_path, 1))
     assert len(ds.warnings) == 1 and "fails its CRC check: skipped" in ds.warnings[0]
     counts = sorted(o.frame_count for o in ds.observations.values())
     assert counts == [3, 4, 4]  # the camera whose channels that chunk introduced keeps its later frames
@@ -495,17 +500,8 @@ def test_damaged_chunk_that_defined_channels_loses_only_its_own_messages(scene, 
 
 def test_a_tf_lost_in_a_damaged_chunk_is_told_as_such(scene, tmp_path):
     """/tf_static is written once, at the start: with the first chunk damaged, 'no tf' says the damage may be why."""
-    path = tmp_path / "full.mcap"
-    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
-    with Container(path) as box:
-        first = [r for r in box.layout.records if r.opcode == 0x06][0]
-    data = bytearray(path.read_bytes())
-    mid = first.offset + first.length // 2
-    data[mid : mid + 64] = bytes(64)
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(data))
     with pytest.raises(InputError) as err:
-        read_mcap(bad)
+        read_mcap(_with_damaged_chunk(scene, tmp_path, 0))
     assert "damaged chunk(s) of the file were skipped" in str(err.value), str(err.value)
 
 
