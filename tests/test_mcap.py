@@ -187,6 +187,16 @@ def test_tf_chain_through_base_link_both_directions(scene, tmp_path, layout):
     assert_same_rig(ds, scene)
 
 
+def test_a_tf_that_puts_a_camera_absurdly_far_is_one_error(scene, tmp_path):
+    """As in an HDF5 file or calibration.json, a camera 1e300 m out is refused (kiss-icp printed 'voxel coord is
+    out of range' for it, over and over)."""
+    far = scene.initial.with_poses({"cam1": poses.make_pose(np.eye(3), [1e300, 0.0, 0.0])})
+    path = tmp_path / "far.mcap"
+    write_scene_mcap(replace(scene, initial=far), path)
+    with pytest.raises(InputError, match=r"camera 'cam1': tf: its position is 1e\+300 m"):
+        read_mcap(path)
+
+
 def test_dynamic_tf_topic(scene, tmp_path):
     path = tmp_path / "tf.mcap"
     write_scene_mcap(scene, path, tf_topic="/tf", tf_layout="chain")

@@ -170,6 +170,9 @@ def read_mcap(
                 world_from_camera[name], has_pose[name] = np.eye(4), False
                 continue
             pose = rigcal_from_ros(ros_pose)
+            far = poses.far_position(pose)
+            if far:
+                raise InputError(f"{far}, chained from '{world_frame}'", file=path, camera=name, field="tf")
             world_from_camera[name] = poses.make_pose(poses.nearest_rotation(pose[:3, :3]), pose[:3, 3])
             has_pose[name] = True
 
