@@ -99,6 +99,8 @@ K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
         (_replace("cameras/cam1/intrinsics", h5py.SoftLink("/nowhere")), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "cannot be read"]),
         (_h5(_no_frames), ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "no frames"]),
         (_damaged_chunk, ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "cannot be read"]),
+        (_replace("cameras/cam1/raw_frames/timestamp_ns", np.full(5, np.nan)), ["inspect", "{path}"],
+         ["camera 'cam1'", "raw_frames/timestamp_ns", "NaN"]),
         (_replace("cameras/cam1/intrinsics", K * [[1], [1], [0]]), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "[0, 0, 1]"]),
         (_replace("cameras/cam1/intrinsics", K + [[0, 0, 40], [0, 0, 0], [0, 0, 0]]), ["inspect", "{path}"], ["camera 'cam1'", "principal point"]),
         (_replace("cameras/cam1/world_from_camera", np.diag([1, 1, 1, 1.0]) + np.pad([[1e300], [0], [0]], ((0, 1), (3, 0)))),

@@ -127,7 +127,10 @@ class _CameraReader:
                 raise self.fail("raw_frames/depth_map", "holds no frames, and there is no pooled_depth")
             raw_conf = raw_reader.dataset("confidence_map", (frame_count, height, width), required=False)
             ts = raw_reader.dataset("timestamp_ns", (frame_count,), required=False)
-            stamps = None if ts is None else self.load(ts, "raw_frames/timestamp_ns", np.int64)
+            stamps = None if ts is None else self.load(ts, "raw_frames/timestamp_ns")
+            if stamps is not None and not np.all(np.isfinite(stamps)):
+                raise self.fail("raw_frames/timestamp_ns", "contains NaN or infinity")
+            stamps = None if stamps is None else stamps.astype(np.int64)
         conf_ds = self.dataset("pooled_confidence", (height, width), required=False)
 
         if pooled is not None:
