@@ -164,7 +164,7 @@ def refine(
     if colmap_model is not None:
         from .io.colmap import read_colmap_model
 
-        read_colmap_model(colmap_model)  # a missing or unreadable model is told before the work, not after
+        colmap_model = read_colmap_model(colmap_model)  # a missing or unreadable model is told before the work
     read_options = _mcap_options(input, world_frame, start, end, init is not None)
     result = run_refine(
         input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config,
@@ -216,12 +216,7 @@ def _truth_rig(result, truth_cal):
     """The input's rig at the true poses; an error naming the cameras the truth lacks."""
     from .rig import Rig
 
-    missing = [n for n in result.rig.names if n not in truth_cal.world_from_sensor]
-    if missing:
-        raise InputError(
-            f"has no pose for camera(s) {', '.join(missing)} of the input", file=truth_cal.source, field="--truth"
-        )
-    return Rig(result.rig.sensors, {n: truth_cal.world_from_sensor[n] for n in result.rig.names}, result.rig.reference)
+    return Rig(result.rig.sensors, truth_cal.poses_of(result.rig.names, "input", "--truth"), result.rig.reference)
 
 
 def _print_truth_errors(result, truth_rig) -> None:

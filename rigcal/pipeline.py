@@ -23,7 +23,7 @@ from . import __version__, poses
 from .errors import InputError
 from .io import reader_for
 from .io.calibration import Calibration, read_calibration, write_calibration
-from .io.colmap import apply_colmap_update, plan_colmap_update, write_rig_config
+from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, write_rig_config
 from .rig import Dataset, Rig
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
 from .unproject import UnprojectConfig, unproject
@@ -202,7 +202,7 @@ def _read(data: Dataset | str | Path, options: dict[str, Any]) -> tuple[Dataset,
     return dataset, time.perf_counter() - began
 
 
-def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | Path | None = None) -> dict[str, Path]:
+def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | Path | ColmapModel | None = None) -> dict[str, Path]:
     """Write calibration.json, rig_config.json, report.html (and update a COLMAP model)."""
     from .report import write_report
 

@@ -26,11 +26,16 @@ from .validate import Tolerances, validate, validation_document
 
 @dataclass
 class Replay:
-    holds: bool  # every camera was checked in some window and none moved
     windows: list[dict[str, Any]]  # per window: start_s, end_s, cameras {name: figures}
     moved: dict[str, dict[str, Any]]  # camera -> {"since_s", "rotation_deg", "translation_mm", "why"}
     warnings: list[str]
     unchecked: list[str] = field(default_factory=list)  # cameras no window could check
+    tolerances: Tolerances = field(default_factory=Tolerances)  # what it was judged by
+
+    @property
+    def holds(self) -> bool:
+        """Every camera was checked in some window and none moved."""
+        return not self.moved and not self.unchecked
 
     def to_json(self) -> dict:
         return validation_document(self.moved, self.unchecked, self.warnings, windows=self.windows)
@@ -172,18 +177,18 @@ def replay_validate(
             f"every camera except the reference '{calibration.reference}' appears to have moved: "
             "more likely the reference camera itself moved"
         )
-    return Replay(not moved and not unchecked, results, moved, warnings, unchecked)
+    return Replay(results, moved, warnings, unchecked, tol)
 
 
-def replay_svg(replay: Replay, width: int = 640, height: int = 260, limit_mm: float | None = None) -> str:
+def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
     """Correction (mm) of every camera over time: flat near zero while the calibration holds.
 
     A window where a camera did not hold is ringed in red, one it could not check in grey; the dashed line
-    is the correction limit (``Tolerances.translation_mm``).
+    is the correction limit the replay was judged by (``Tolerances.translation_mm``).
     """
     from .report import PALETTE
 
-    limit_mm = Tolerances().translation_mm if limit_mm is None else limit_mm
+    limit_mm = replay.tolerances.translation_mm
     names = list(dict.fromkeys(n for w in replay.windows for n in w["cameras"]))
     t_max = max((w["end_s"] for w in replay.windows), default=1.0) or 1.0
     y_max = max([10.0, 1.2 * limit_mm] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])

@@ -20,7 +20,6 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from .io.atomic import write_text
-from .errors import InputError
 from .io.calibration import Calibration
 from .pipeline import refine
 from .rig import Dataset
@@ -51,13 +50,17 @@ class Tolerances(BaseModel):
 
 @dataclass
 class Validation:
-    holds: bool  # every camera was checked and none moved
     cameras: dict[str, dict[str, Any]]
     pairs: list[dict[str, Any]]
     moved: list[str]
     warnings: list[str] = field(default_factory=list)
     refined: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # world_from_camera where the data puts it
     unchecked: list[str] = field(default_factory=list)  # cameras the data could not check (no floor, no neighbour…)
+
+    @property
+    def holds(self) -> bool:
+        """Every camera was checked and none moved."""
+        return not self.moved and not self.unchecked
 
     def to_json(self) -> dict:
         return validation_document(self.moved, self.unchecked, self.warnings, cameras=self.cameras, pairs=self.pairs)
@@ -77,9 +80,7 @@ def validation_document(moved, unchecked, warnings: list[str], **body) -> dict:
 def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None) -> Validation:
     """Check ``calibration`` against ``dataset``; name the cameras that moved."""
     tol = tolerances or Tolerances()
-    lacking = [n for n in dataset.rig.names if n not in calibration.world_from_sensor]
-    if lacking:
-        raise InputError(f"has no pose for camera(s) {', '.join(lacking)} of the data", file=calibration.source)
+    calibration.poses_of(dataset.rig.names, "data")
     result = refine(dataset, stage=stage, init=calibration, reference=calibration.reference, progress=progress)
     ground = next((r for r in result.reports if r.name == "ground"), None)
     icp = next((r for r in result.reports if r.name == "icp"), None)
@@ -127,7 +128,7 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
         for e in (icp.edges if icp else [])
     ]
     warnings = [w.message for w in result.warnings]
-    return Validation(not moved and not unchecked, cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+    return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
 
 
 def write_validation(path: str | Path, validation: Validation) -> Path:

@@ -24,6 +24,7 @@ from .coarse import coarse_inputs
 from .config import IcpConfig
 from .edge import PairInputs, PairOutcome, register_pair
 from .fine import Level
+from .information import AXES
 from .overlap import Pair, Skipped, overlap_pairs, partners
 
 STAGE = "icp"
@@ -306,7 +307,7 @@ class IcpStage:
             if weak:
                 entry["unobserved"] = weak
                 ctx.flag(name, "icp_partially_observed")
-                std = dict(zip(("rx", "ry", "rz", "tx", "ty", "tz"), [*ctx.uncertainty[name]["rotation_deg"], *ctx.uncertainty[name]["translation_mm"]]))
+                std = dict(zip(AXES, [*ctx.uncertainty[name]["rotation_deg"], *ctx.uncertainty[name]["translation_mm"]]))
                 stated = ", ".join(f"{a} {std[a]:.2f}°" if a[0] == "r" else f"{a} {std[a]:.0f} mm" for a in weak)
                 ctx.warn(
                     STAGE,

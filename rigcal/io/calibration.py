@@ -39,6 +39,13 @@ class Calibration:
     extra: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
 
+    def poses_of(self, names: list[str], whose: str, option: str | None = None) -> dict[str, np.ndarray]:
+        """The poses of cameras ``names`` (of the ``whose`` being compared with), or one error naming those it lacks."""
+        missing = [n for n in names if n not in self.world_from_sensor]
+        if missing:
+            raise InputError(f"has no pose for camera(s) {', '.join(missing)} of the {whose}", file=self.source, field=option)
+        return {n: self.world_from_sensor[n] for n in names}
+
 
 def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)

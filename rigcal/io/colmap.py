@@ -79,15 +79,23 @@ def _camera_ids_by_name(reconstruction, path: Path, names: list[str]) -> dict[st
     return found
 
 
-def read_colmap_model(model_dir: str | Path):
-    """The ``pycolmap.Reconstruction`` in ``model_dir``; one-line :class:`InputError` if there is none."""
+@dataclass
+class ColmapModel:
+    """A COLMAP sparse model as read (:func:`read_colmap_model`)."""
+
+    model_dir: Path
+    reconstruction: Any  # pycolmap.Reconstruction
+
+
+def read_colmap_model(model_dir: str | Path) -> ColmapModel:
+    """The sparse model in ``model_dir``; one-line :class:`InputError` if there is none."""
     import pycolmap
 
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise InputError("COLMAP model directory not found", file=model_dir)
     try:
-        return pycolmap.Reconstruction(str(model_dir))
+        return ColmapModel(model_dir, pycolmap.Reconstruction(str(model_dir)))
     except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
         raise InputError(f"cannot be read as a COLMAP sparse model ({exc})", file=model_dir) from None
 
@@ -96,19 +104,19 @@ def read_colmap_model(model_dir: str | Path):
 class ColmapUpdate:
     """A model with the rig's sensor poses set in memory, not yet written (:func:`plan_colmap_update`)."""
 
-    model_dir: Path
-    reconstruction: Any
+    model: ColmapModel
     sensors: dict[str, dict]  # camera name -> {"rig_id", "camera_id", "reference"}
 
 
-def plan_colmap_update(model_dir: str | Path, rig: Rig) -> ColmapUpdate:
-    """Read the model and set every known camera's ``sensor_from_rig`` in its rigs, in memory.
+def plan_colmap_update(model: str | Path | ColmapModel, rig: Rig) -> ColmapUpdate:
+    """Set every known camera's ``sensor_from_rig`` in the model's rigs, in memory (the model is read first
+    unless it already was).
 
     Cameras are matched by image name prefix ``<camera name>/``. Everything
     that can be wrong with the model is found here, before anything is written.
     """
-    model_dir = Path(model_dir)
-    reconstruction = read_colmap_model(model_dir)
+    model = model if isinstance(model, ColmapModel) else read_colmap_model(model)
+    model_dir, reconstruction = model.model_dir, model.reconstruction
     ids = _camera_ids_by_name(reconstruction, model_dir, rig.names)
     if not ids:
         raise InputError(
@@ -130,14 +138,14 @@ def plan_colmap_update(model_dir: str | Path, rig: Rig) -> ColmapUpdate:
             changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
     if not changed:
         raise InputError("no rig in the model holds two of the calibrated cameras", file=model_dir, field="rigs")
-    return ColmapUpdate(model_dir, reconstruction, changed)
+    return ColmapUpdate(model, changed)
 
 
 def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = None) -> dict:
     """Write a planned update: the original model files are copied to ``backup_root/backup-<time>/``
     (default: inside the model directory) before the new model replaces them file by file.
     Returns what was changed."""
-    model_dir = update.model_dir
+    model_dir = update.model.model_dir
     backup = Path(backup_root or model_dir) / time.strftime("backup-%Y%m%d-%H%M%S")
     backup.mkdir(parents=True, exist_ok=False)
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
@@ -146,9 +154,9 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
     try:
         if any(p.suffix == ".txt" for p in originals) and not any(p.suffix == ".bin" for p in originals):
-            update.reconstruction.write_text(str(staging))
+            update.model.reconstruction.write_text(str(staging))
         else:
-            update.reconstruction.write_binary(str(staging))
+            update.model.reconstruction.write_binary(str(staging))
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
     finally:

@@ -28,6 +28,14 @@ def _h5_reason(exc: Exception) -> str:
     return str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
 
 
+def _number(value) -> float | None:
+    """An attribute's value as one number, or None if it is not one (a string, an array)."""
+    try:
+        return float(np.asarray(value).item())
+    except (TypeError, ValueError):
+        return None
+
+
 def _attr_str(value) -> str:
     return value.decode() if isinstance(value, bytes) else str(value)
 
@@ -46,11 +54,8 @@ class _CameraReader:
         if key not in self.group.attrs:
             raise self.fail(f"attribute '{key}'", "missing")
         value = self.group.attrs[key]
-        try:
-            number = float(np.asarray(value).item())
-        except (TypeError, ValueError):
-            raise self.fail(f"attribute '{key}'", f"expected an integer, got {value!r}") from None
-        if not number.is_integer():
+        number = _number(value)
+        if number is None or not number.is_integer():
             raise self.fail(f"attribute '{key}'", f"expected an integer, got {value!r}")
         number = int(number)
         if number <= 0:
@@ -62,10 +67,9 @@ class _CameraReader:
         if key not in self.group.attrs:
             return None
         value = self.group.attrs[key]
-        try:
-            number = float(np.asarray(value).item())
-        except (TypeError, ValueError):
-            raise self.fail(f"attribute '{key}'", f"expected a number, got {value!r}") from None
+        number = _number(value)
+        if number is None:
+            raise self.fail(f"attribute '{key}'", f"expected a number, got {value!r}")
         if not (np.isfinite(number) and number > 0):
             raise self.fail(f"attribute '{key}'", f"must be a positive length in metres, got {number}")
         return number
@@ -127,10 +131,11 @@ class _CameraReader:
                 raise self.fail("raw_frames/depth_map", "holds no frames, and there is no pooled_depth")
             raw_conf = raw_reader.dataset("confidence_map", (frame_count, height, width), required=False)
             ts = raw_reader.dataset("timestamp_ns", (frame_count,), required=False)
-            stamps = None if ts is None else self.load(ts, "raw_frames/timestamp_ns")
-            if stamps is not None and not np.all(np.isfinite(stamps)):
-                raise self.fail("raw_frames/timestamp_ns", "contains NaN or infinity")
-            stamps = None if stamps is None else stamps.astype(np.int64)
+            if ts is not None:
+                stamps = self.load(ts, "raw_frames/timestamp_ns")
+                if not np.all(np.isfinite(stamps)):
+                    raise self.fail("raw_frames/timestamp_ns", "contains NaN or infinity")
+                stamps = stamps.astype(np.int64)
         conf_ds = self.dataset("pooled_confidence", (height, width), required=False)
 
         if pooled is not None:
@@ -181,13 +186,10 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
         fmt = _attr_str(f.attrs.get("rigcal_format", FORMAT))
         if fmt != FORMAT:
             raise InputError(f"attribute rigcal_format is {fmt!r}, expected {FORMAT!r}", file=path)
-        version = f.attrs.get("rigcal_version", VERSION)
-        try:
-            version = float(np.asarray(version).item())
-        except (TypeError, ValueError):
-            raise InputError(f"attribute rigcal_version must be an integer, got {version!r}", file=path) from None
-        if not version.is_integer():
-            raise InputError(f"attribute rigcal_version must be an integer, got {version:g}", file=path)
+        value = f.attrs.get("rigcal_version", VERSION)
+        version = _number(value)
+        if version is None or not version.is_integer():
+            raise InputError(f"attribute rigcal_version must be an integer, got {value!r}", file=path)
         version = int(version)
         if version > VERSION:
             raise InputError(f"rigcal_version {version} is newer than this rigcal understands ({VERSION})", file=path)
