@@ -17,7 +17,7 @@ from typing import Any
 from .errors import InputError
 from .io.atomic import write_text
 from .io.calibration import Calibration
-from .io.mcap import describe_mcap, read_mcap
+from .io.mcap import read_mcap, recording_seconds
 import numpy as np
 
 from . import poses
@@ -114,8 +114,7 @@ def replay_validate(
     error is raised.
     """
     tol = tolerances or Tolerances()
-    info = describe_mcap(path, world_frame=world_frame)
-    duration = float(info["duration_s"] or 0.0)
+    duration = recording_seconds(path)
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors = [], [], {}, []

@@ -247,6 +247,123 @@ def test_time_window_selects_frames(scene6, tmp_path):
         read_mcap(path, start=0.3, end=0.1)
 
 
+def _copy_mcap(src: Path, dst: Path, edit) -> None:
+    """Copy a ROS 2 recording message by message, one message per chunk. ``edit(topic, k, count, data, decode)``
+    gets the k-th of the ``count`` messages of a topic (``decode()`` decodes it afresh) and returns what to
+    write instead: (bytes or message, log_time) pairs (a log time: written after the rest at that time;
+    None: here, at its own)."""
+    from mcap.writer import Writer
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    with open(src, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        messages = list(reader.iter_messages(log_time_order=False))
+    counts: dict[str, int] = {}
+    for _, channel, _ in messages:
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    decoders = DecoderFactory()
+    with open(dst, "wb") as out:
+        writer = Writer(out, chunk_size=1)
+        writer.start(profile="ros2", library="test")
+        schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+        channel_ids = {c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id]) for c in summary.channels.values()}
+        seen: dict[str, int] = {}
+        tail = []
+        for schema, channel, msg in messages:
+            k = seen[channel.topic] = seen.get(channel.topic, -1) + 1
+            decoder = decoders.decoder_for(channel.message_encoding, schema)
+            encode = serialize_dynamic(schema.name, schema.data.decode())[schema.name]
+            for payload, at in edit(channel.topic, k, counts[channel.topic], msg.data, lambda d=msg.data, dec=decoder: dec(d)):
+                data = payload if isinstance(payload, bytes) else encode(payload)
+                if at is None:
+                    writer.add_message(channel_ids[channel.id], msg.log_time, data, msg.publish_time, msg.sequence)
+                else:
+                    tail.append((channel_ids[channel.id], data, at))
+        for channel_id, data, at in tail:
+            writer.add_message(channel_id, at, data, at)
+        writer.finish()
+
+
+def _window_read_counts(path: Path, start: float, end: float) -> tuple[int, int, int]:
+    from rigcal.io.mcap.collect import Pass
+    from rigcal.io.mcap.container import open_mcap
+    from rigcal.io.mcap.window import make_window
+
+    with open_mcap(path) as box:
+        Pass(box, make_window(start, end, box.start_ns, path), "all").run()
+        return box.chunks_read, box.chunks_skipped, box.chunks_total
+
+
+def _same_dataset(a, b) -> None:
+    assert a.warnings == b.warnings and a.meta == b.meta and a.rig.names == b.rig.names
+    for name in a.rig.names:
+        np.testing.assert_array_equal(a.rig.world_from_camera[name], b.rig.world_from_camera[name])
+        assert a.rig.sensors[name] == b.rig.sensors[name]
+        oa, ob = a.observations[name], b.observations[name]
+        np.testing.assert_array_equal(oa.depth, ob.depth)
+        np.testing.assert_array_equal(oa.confidence, ob.confidence)
+        np.testing.assert_array_equal(oa.timestamps_ns, ob.timestamps_ns)
+
+
+def _ends_only_the_last_changed(k, count, m):
+    """Keep a topic's first and last message; the last with fx 1 % larger, or a tf moved 5 cm."""
+    if 0 < k < count - 1:
+        return []
+    if k == count - 1:
+        if hasattr(m, "k"):
+            m.k[0] *= 1.01
+        else:
+            m.transforms[0].transform.translation.x += 0.05
+    return [(m, None)]
+
+
+@pytest.mark.parametrize(
+    "case", ["as written", "camera infos at the ends", "tf at the ends", "static tf again at the end", "first depth frame undecodable"]
+)
+def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6, tmp_path, monkeypatch, case):
+    """A replay reads each window; decompressing the whole recording for each was most of its time
+    (a 1.4 GB, 60-frame HD720 recording: 6 s a window). A chunk logged outside the window is left unread
+    when it holds only images, and camera infos or non-static transforms the window has too; the same
+    dataset comes out, whichever camera info or transform the reader then takes."""
+    written = tmp_path / "w.mcap"
+    meta = write_scene_mcap(scene6, written, tf_topic="/tf" if case == "tf at the ends" else None)
+    path = tmp_path / "one_message_per_chunk.mcap"
+    period, rec = scene6.meta["frame_period_ns"], meta["recording_start_ns"]
+    start = (scene6.raw_frames["cam0"]["timestamp_ns"][2] + LATENCY_NS - rec - period / 2) / 1e9
+    end = start + 2 * period / 1e9  # frames 2 and 3 of 6
+
+    def edit(topic, k, count, data, decode):
+        if case == "camera infos at the ends" and "camera_info" in topic or case == "tf at the ends" and topic == "/tf":
+            return _ends_only_the_last_changed(k, count, decode())
+        if case == "static tf again at the end" and topic == "/tf_static":  # and once in the window
+            moved = decode()
+            for t in moved.transforms:
+                t.transform.translation.x += 0.05
+            return [(data, None), (data, rec + int(1e9 * (start + end) / 2)), (moved, rec + 10**10)]
+        if case == "first depth frame undecodable" and topic.endswith("depth_registered") and k == 0:
+            return [(data[:40], None)]
+        return [(data, None)]
+
+    _copy_mcap(written, path, edit)
+    read, skipped, total = _window_read_counts(path, start, end)
+    assert skipped > total / 3 and read + skipped == total
+    windowed = read_mcap(path, start=start, end=end)
+    assert windowed.rig.names == scene6.initial.names and all(o.frame_count == 2 for o in windowed.observations.values())
+    monkeypatch.setattr(Container, "indexed", property(lambda self: False))
+    assert _window_read_counts(path, start, end) == (total, 0, total)
+    _same_dataset(windowed, read_mcap(path, start=start, end=end))
+    truth = read_mcap(written)
+    name = scene6.initial.names[0]
+    if case == "camera infos at the ends":
+        assert windowed.rig.sensors[name].intrinsics.fx == pytest.approx(1.01 * truth.rig.sensors[name].intrinsics.fx)
+    elif case in ("tf at the ends", "static tf again at the end"):
+        moved = np.linalg.norm(windowed.rig.world_from_camera[name][:3, 3] - truth.rig.world_from_camera[name][:3, 3])
+        assert moved == pytest.approx(0.05, abs=1e-6)
+    elif case == "first depth frame undecodable":  # the camera was dropped, by `rigcal inspect` too
+        assert [c["name"] for c in describe_mcap(path)["cameras"]] == scene6.initial.names
+
+
 def test_iter_frame_sets_groups_by_nearest_stamp(scene, ros2_file):
     path, _ = ros2_file
     sets = list(iter_frame_sets(path))

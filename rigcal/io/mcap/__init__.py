@@ -7,6 +7,7 @@ Reading::
     iter_frame_sets(path, *, start=None, end=None, sync_tolerance_ms=20.0, reference=None,
                     complete_only=True) -> Iterator[FrameSet]       # (time_ns, {camera: depth})
     describe_mcap(path, *, world_frame="map") -> dict                # for ``rigcal inspect``
+    recording_seconds(path) -> float                                 # its duration, from the index
     is_mcap(path) -> bool                                            # which reader options apply
 
 Writing: :func:`write_scene_mcap` (a synthetic scene as a ZED-like ROS 2 or
@@ -25,7 +26,7 @@ pass over the recording) -> ``cameras``, ``tf``, ``checks``, ``window`` ->
 
 from .cameras import camera_name, optical_frame
 from .container import is_mcap
-from .describe import describe_mcap
+from .describe import describe_mcap, recording_seconds
 from .export import export_mcap
 from .framesets import FrameSet, iter_frame_sets
 from .knock import knock_pose, reproject_depth
@@ -37,6 +38,7 @@ __all__ = [
     "read_mcap",
     "iter_frame_sets",
     "describe_mcap",
+    "recording_seconds",
     "is_mcap",
     "FrameSet",
     "rigcal_from_ros",

@@ -16,6 +16,7 @@ from .cameras import camera_name
 from .container import Container
 from .images import DEPTH_SCALE, confidence_array, depth_array
 from .messages import Decoders, Image, Info, Tf, Topic, make_topic, ros1_image_encoding
+from .records import Record
 from .schemas import ROS_IMAGE, norm_schema
 from .text import list_text
 from .window import Window
@@ -72,6 +73,7 @@ class Pass:
         self.tf: list[tuple[Tf, bool, str]] = []  # (transform, static, topic)
         self.ros1_images: dict[str, tuple[str, str]] = {}
         self.warned: set[str] = set()
+        self.in_window: set[int] = set()  # channel ids with messages in the window, by the file's index
 
     def warn_once(self, key: str, message: str) -> None:
         if key not in self.warned:
@@ -79,9 +81,50 @@ class Pass:
             self.box.warnings.append(message)
 
     def run(self) -> "Pass":
-        for schema, channel, msg in self.box.messages():
+        skip = None
+        if self.pixels == "all" and self.want is None and (self.window.lo, self.window.hi) != (None, None) and self.box.indexed:
+            self.in_window = self.box.channels_between(self.window.lo, self.window.hi)
+            skip = self._skip_chunk
+        for schema, channel, msg in self.box.messages(skip):
             self.feed(schema, channel, msg)
         return self
+
+    def _skip_chunk(self, chunk: Record) -> bool:
+        """Whether reading ``chunk`` can change nothing, and if so account for its messages as :meth:`feed` would.
+
+        That is a chunk logged wholly outside the window whose message index lists only
+        channels already known, and of them only images (their frames outside the window are
+        counted, not decoded), channels that are not read, and camera infos and non-static
+        transforms that have messages inside the window too (the reader then takes those:
+        the window's last camera info, the transform nearest its middle). A long recording
+        replayed in many windows is then decompressed about once, not once per window.
+        """
+        lo, hi = self.window.lo, self.window.hi
+        if chunk.log_start is None or not ((hi is not None and chunk.log_start > hi) or (lo is not None and chunk.log_end < lo)):
+            return False
+        index = self.box.chunk_messages(chunk)
+        if not index:
+            return False
+        for channel_id in index:
+            t = self.by_channel.get(channel_id)
+            if t is None:
+                return False  # its role is not known yet
+            if t.kind == "image" and t.encoding is None:
+                return False  # not looked at yet: it may be depth, whose messages are counted
+            if t.kind == "tf" and t.static:
+                return False
+            if (t.kind == "info" or t.kind == "tf") and channel_id not in self.in_window:
+                return False
+        for channel_id, times in index.items():
+            t = self.by_channel[channel_id]
+            t.count += len(times)
+            if t.role in ("depth", "confidence") and len(times):
+                first, last = int(times.min()), int(times.max())
+                t.first_log = first if t.first_log is None else min(t.first_log, first)
+                t.last_log = last if t.last_log is None else max(t.last_log, last)
+                if t.role == "depth":
+                    self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += len(times)
+        return True
 
     def feed(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         """Take one message into account."""
@@ -100,12 +143,12 @@ class Pass:
                     self.ros1_images[t.topic] = parsed
                     t.frame_id, t.encoding = parsed
             return
-        if self.pixels == "first" and t.kind != "tf" and t.count > 1:
-            return
+        if self.pixels == "first" and t.kind != "tf" and t.count - t.bad_messages > 1:
+            return  # one message of the topic was read
         if self.pixels == "first" and t.kind == "tf" and t.count > 2000:
             return
-        if t.role == "image" and t.count > 1:
-            return  # a non-depth image topic: one look was enough
+        if t.role == "image" and t.encoding is not None:
+            return  # a non-depth image topic: one look was enough (an undecodable message is not a look)
         if t.role in ("depth", "confidence"):
             t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
             t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)

@@ -12,9 +12,11 @@ from __future__ import annotations
 import io
 import struct
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import numpy as np
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -22,7 +24,7 @@ from mcap.records import Channel, Header, Message, Schema, Statistics
 
 from ...errors import InputError
 from ..signature import is_mcap  # noqa: F401  (re-exported by rigcal.io.mcap)
-from .records import MAGIC, CrcError, Record, scan, unchunk
+from .records import MAGIC, CrcError, Record, message_index, scan, unchunk
 from .text import seconds_text
 
 
@@ -72,8 +74,10 @@ class Container:
         self.chunks_total = sum(r.opcode == Opcode.CHUNK for r in recs if not self._after_data(r))
         self.chunks_read = 0
         self.chunks_bad = 0
+        self.chunks_skipped = 0  # left unread by a caller's ``skip`` (see :meth:`messages`)
         self.messages_read = 0
         self.last_log_time: int | None = None
+        self._index: dict[int, dict] | None = None
         self.statistics = self._statistics()
         self.start_ns, self.end_ns = self._time_span()
         # Schemas and channels repeated in the summary: messages stay decodable even when
@@ -164,13 +168,64 @@ class Container:
             where = f"ends inside a record at byte {cut['offset']}"
         return f"truncated: the file {where}, with no footer or summary; salvaged what came before: {read}"
 
+    # -- the index ----------------------------------------------------------------------
+
+    @property
+    def indexed(self) -> bool:
+        """Whether a chunk's message index may stand in for reading it: a complete, undamaged file whose
+        summary lists its channels, so that no channel is defined only inside a chunk left unread."""
+        lay = self.layout
+        return bool(lay.footer and lay.trailing_magic and lay.cut is None and lay.corrupt is None and lay.summary_start and self.channels)
+
+    def chunk_messages(self, rec: Record) -> dict[int, np.ndarray]:
+        """The log times of the chunk's messages per channel id, from the Message Index records that follow
+        it; empty if it has none or one of them cannot be read."""
+        if self._index is None:
+            self._index = {}
+            at = None  # the chunk the Message Index records being walked follow
+            for r in self.layout.records:
+                if r.opcode == Opcode.CHUNK:
+                    at, self._index[r.offset] = r.offset, {}
+                elif r.opcode != Opcode.MESSAGE_INDEX or self._after_data(r):
+                    at = None
+                elif at is not None and self._index[at] is not None:
+                    try:
+                        self.f.seek(r.offset)
+                        channel, times = message_index(self.f.read(r.length))
+                    except (ValueError, struct.error):
+                        self._index[at] = None  # unreadable: the chunk must be read
+                        continue
+                    self._index[at][channel] = times
+        return self._index.get(rec.offset) or {}
+
+    def channels_between(self, lo: int | None, hi: int | None) -> set[int]:
+        """The channel ids with an indexed message logged in [lo, hi] (``None``: open at that end)."""
+        out = set()
+        for rec in self.layout.records:
+            if rec.opcode != Opcode.CHUNK or rec.log_start is None:
+                continue
+            if (hi is not None and rec.log_start > hi) or (lo is not None and rec.log_end < lo):
+                continue
+            for channel, times in self.chunk_messages(rec).items():
+                inside = np.ones(len(times), dtype=bool)
+                if lo is not None:
+                    inside &= times >= lo
+                if hi is not None:
+                    inside &= times <= hi
+                if inside.any():
+                    out.add(channel)
+        return out
+
     # -- records ------------------------------------------------------------------------
 
-    def messages(self) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def messages(self, skip: Callable[[Record], bool] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """Every readable message in file order; chunk failures become warnings.
 
         Chunks are decompressed and CRC-checked by two worker threads a few chunks
-        ahead of the decoding (zstd, lz4 and zlib release the GIL).
+        ahead of the decoding (zstd, lz4 and zlib release the GIL). A chunk for
+        which ``skip(chunk)`` is true is not read at all (the caller accounts for
+        its messages from :meth:`chunk_messages`); it is asked when the chunk is
+        queued, up to four chunks ahead of the message being yielded.
         """
         records = iter(
             r for r in self.layout.records
@@ -188,6 +243,9 @@ class Container:
                     if rec is None or rec.opcode == Opcode.DATA_END:
                         done = True
                         return
+                    if skip is not None and rec.opcode == Opcode.CHUNK and skip(rec):
+                        self.chunks_skipped += 1
+                        continue
                     self.f.seek(rec.offset)
                     raw = self.f.read(rec.length)
                     pending.append((rec, pool.submit(unchunk, raw) if rec.opcode == Opcode.CHUNK else raw))

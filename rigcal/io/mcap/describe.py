@@ -14,6 +14,12 @@ from .tf import TfGraph, unreachable
 from .window import Window
 
 
+def recording_seconds(path: str | Path) -> float:
+    """How long the recording is, from its statistics (or its chunks' time spans), without reading its messages."""
+    with open_mcap(path) as box:
+        return 0.0 if box.start_ns is None else (box.end_ns - box.start_ns) / 1e9
+
+
 def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
     """What an MCAP file holds and what rigcal can use of it (for ``rigcal inspect``); never raises on content.
 

@@ -13,6 +13,7 @@ import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from mcap.opcode import Opcode
 
 from ...errors import InputError
@@ -117,6 +118,15 @@ def scan(f, size: int, path: Path) -> Layout:
         trailing = f.read(8) == MAGIC
     data_end = any(r.opcode == Opcode.DATA_END for r in records)
     return Layout(size, records, cut, footer, summary_start or 0, data_end, trailing, corrupt)
+
+
+def message_index(content: bytes) -> tuple[int, np.ndarray]:
+    """A Message Index record's channel id and the log times of that channel's messages in its chunk."""
+    channel, length = struct.unpack_from("<HI", content, 0)
+    if 6 + length > len(content) or length % 16:
+        raise ValueError("a message index overruns its record")
+    entries = np.frombuffer(content, dtype="<u8", count=length // 8, offset=6)
+    return channel, entries[0::2].astype(np.int64)
 
 
 class CrcError(ValueError):
