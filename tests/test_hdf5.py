@@ -1,9 +1,12 @@
 """The HDF5 depth file: round trips, units, pooling, and one-line errors for bad files."""
 
+import warnings
+
 import h5py
 import numpy as np
 import pytest
 
+from rigcal import pooling
 from rigcal.errors import InputError
 from rigcal.io.hdf5 import read_depth_file, write_depth_file
 from rigcal.pooling import pool_median
@@ -45,7 +48,10 @@ def test_pooling_when_pooled_depth_is_missing(tmp_path, make_rig):
         assert ds.observations[name].confidence is not None
 
 
-def test_pool_median_matches_nanmedian_with_all_invalid_kinds():
+@pytest.mark.parametrize("block_pixels", [1 << 16, 7 * 30, 1])  # one block; 7 rows a block, the last short; a row a block
+def test_pool_median_matches_nanmedian_with_all_invalid_kinds(monkeypatch, block_pixels):
+    """The pooling goes a block of rows at a time (memory: 30 HD720 frames of 4 cameras peaked at 2.1 GB)."""
+    monkeypatch.setattr(pooling, "BLOCK_PIXELS", block_pixels)
     rng = np.random.default_rng(3)
     frames = rng.uniform(0.5, 4, (7, 20, 30)).astype(np.float32)
     frames[rng.random(frames.shape) < 0.2] = 0.0
@@ -53,13 +59,18 @@ def test_pool_median_matches_nanmedian_with_all_invalid_kinds():
     frames[rng.random(frames.shape) < 0.05] = np.inf
     frames[:, 0, 0] = 0  # no valid sample at all
     clean = np.where(np.isfinite(frames) & (frames > 0), frames, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            expected = np.nanmedian(clean, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected = np.nanmedian(clean, axis=0)
     np.testing.assert_allclose(pool_median(frames), expected, rtol=1e-6, equal_nan=True)
+    np.testing.assert_array_equal(pool_median(list(frames)), pool_median(frames))  # frames one by one, as MCAP gives them
+    confidence = rng.integers(0, 100, frames.shape).astype(np.float32)
+    pooled = pooling.pool_confidence(confidence, frames)
+    np.testing.assert_array_equal(pooling.pool_confidence(list(confidence), list(frames)), pooled)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected_confidence = np.nanmedian(np.where(np.isfinite(clean), confidence, np.nan), axis=0)
+    np.testing.assert_array_equal(pooled, np.where(np.isnan(expected_confidence), 100.0, expected_confidence))
 
 
 def test_missing_confidence_is_fine(tmp_path, make_rig):

@@ -195,8 +195,8 @@ def read_mcap(
 
 def _pool_camera(job: tuple[list[dict], list[tuple[np.ndarray, np.ndarray]]]) -> tuple[np.ndarray, np.ndarray | None]:
     frames, pairs = job
-    depth = pool_median(np.stack([f["depth"] for f in frames]))
+    depth = pool_median([f["depth"] for f in frames])
     confidence = None
     if pairs:
-        confidence = pool_confidence(np.stack([c for _, c in pairs]), np.stack([d for d, _ in pairs]))
+        confidence = pool_confidence([c for _, c in pairs], [d for d, _ in pairs])
     return depth, confidence
