@@ -313,8 +313,20 @@ def render_validation(rows: list[dict]) -> list[str]:
     return lines
 
 
+def render_long_replay(long: dict | None) -> list[str]:
+    if not long:
+        return []
+    lines = ["", f"How a replay's cost grows with its windows: one clean recording of {long['cameras']} HD720 cameras, {long['frames']} frames",
+             f"({long['duration_s']:.1f} s, {long['size_gb']:.2f} GB, zstd), whole processes (`bench/validation.py --long-frames`). A window",
+             "reads only the chunks logged in it (and what it needs of the rest: the index counts the others), so",
+             "what each window adds is mostly its own refine.", "",
+             "| command | time (s) | peak MB | verdict |", "|---|---|---|---|"]
+    lines += [f"| `rigcal {r['command']}` | {r['wall_s']:.1f} | {r['peak_mb']:.0f} | {r['verdict']} |" for r in long["runs"]]
+    return lines
+
+
 def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None,
-           reran: list[str] | None = None, ended_index: float | None = None) -> str:
+           reran: list[str] | None = None, ended_index: float | None = None, long_replay: dict | None = None) -> str:
     import datetime
 
     lines = [
@@ -399,6 +411,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r.get('ground_s'), 2)} | {_f(r['peak_mb'], 0)} | "
                              f"{_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
     lines += render_validation(validation or [])
+    lines += render_long_replay(long_replay)
     lines += render_uncertainty(cases)
     lines += render_targets(cases)
     return "\n".join(lines) + "\n"
@@ -622,7 +635,8 @@ def save_results(path: Path, cases: list[Case], results: dict) -> None:
 def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> None:
     """BENCHMARKS.md and its figure, from the cases and the run's records."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"), results.get("speed_index_end")))
+    out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"),
+                          results.get("speed_index_end"), results.get("long_replay")))
     (out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {out}")
 
@@ -690,7 +704,9 @@ def main() -> int:
     import validation
 
     sweep = validation.run(1 if args.quick else 3)
-    results = {"validation": sweep, "speed_index": started_index, "speed_index_end": speed_index()}
+    print("long replay …", flush=True)
+    long = validation.long_replay(12 if args.quick else 40)
+    results = {"validation": sweep, "long_replay": long, "speed_index": started_index, "speed_index_end": speed_index()}
     save_results(args.work, cases, results)
     write_document(args.out, cases, args.quick, results)
     return 0

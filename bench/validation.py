@@ -1,10 +1,13 @@
 """Replay validation on the synthetic suite: a knocked camera must be caught, a clean recording must pass.
 
-    python bench/validation.py [--seeds 3] [--json OUT]
+    python bench/validation.py [--seeds 3] [--json OUT] [--long-frames 40]
 
 For every scene kind and seed, two ROS 2 recordings (HD720, 6 frames):
 clean, and with one camera knocked by 1° of yaw and 2 cm half-way through.
 Each is replayed in 2 windows against the true calibration.
+
+:func:`long_replay` times whole ``rigcal validate`` (and ``refine``) processes
+on one longer recording: what a replay costs as the windows multiply.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from pathlib import Path
 from rigcal.io.calibration import Calibration
 from rigcal.io.mcap import write_scene_mcap
 from rigcal.replay import replay_validate
-from rigcal.synth import SynthConfig, generate
+from rigcal.synth import SynthConfig, generate, truth_json
 
 SCENES = ("furnished", "bare", "corridor")
 
@@ -43,12 +46,38 @@ def run(seeds: int) -> list[dict]:
     return rows
 
 
+def long_replay(frames: int = 40, windows: tuple[int, ...] = (1, 4, 8)) -> dict:
+    """A clean 4-camera HD720 ROS 2 recording of ``frames`` frames: its size, and the wall time, peak memory
+    and verdict of whole ``rigcal validate --windows N`` processes, and of one ``rigcal refine``."""
+    from run import RIGCAL, measured
+
+    out: dict = {"frames": frames, "cameras": 4, "runs": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = generate(SynthConfig(scene="furnished", seed=0, frames=frames))
+        rec, truth = Path(tmp) / "long.mcap", Path(tmp) / "truth.json"
+        write_scene_mcap(scene, rec)
+        truth.write_text(json.dumps(truth_json(scene), default=str))
+        out["size_gb"] = rec.stat().st_size / 1e9
+        out["duration_s"] = (frames - 1) * scene.meta["frame_period_ns"] / 1e9
+        for n in windows:
+            run = measured(RIGCAL + ["validate", str(rec), "--calibration", str(truth), "--windows", str(n), "-q", "-o", str(Path(tmp) / f"v{n}")])
+            verdict = {0: "holds", 1: "moved or unchecked"}.get(run["returncode"], f"exit {run['returncode']}")
+            out["runs"].append({"command": f"validate --windows {n}", "wall_s": run["wall_s"], "peak_mb": run["peak_mb"], "verdict": verdict})
+            print(out["runs"][-1], flush=True)
+        run = measured(RIGCAL + ["refine", str(rec), "-q", "-o", str(Path(tmp) / "refined")])
+        out["runs"].append({"command": "refine", "wall_s": run["wall_s"], "peak_mb": run["peak_mb"],
+                            "verdict": "ok" if run["returncode"] == 0 else f"exit {run['returncode']}"})
+        print(out["runs"][-1], flush=True)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--long-frames", type=int, help="only time replays of one recording this many frames long")
     args = ap.parse_args()
-    rows = run(args.seeds)
+    rows = long_replay(args.long_frames) if args.long_frames else run(args.seeds)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
