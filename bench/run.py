@@ -144,13 +144,13 @@ def uncertainty_ratios(sensors: dict, errors: dict[str, np.ndarray], reference: 
 
 
 def own_times(calibration: Path) -> dict[str, float | None]:
-    """The run's own compute time (``timing.compute_s``) and its ground stage's time, where the file records them.
-
-    The recipe's file has no stages, so its ``ground_s`` is None.
-    """
+    """The run's own compute time (``timing.compute_s``), its ground and ICP stages' times and the recipe's
+    registration time, where the file records them (rigcal's has stages, the recipe's ``registration_s``)."""
     doc = json.loads(calibration.read_text())
-    ground = next((s.get("seconds") for s in doc.get("stages", []) if s.get("name") == "ground"), None)
-    return {"compute_s": doc.get("timing", {}).get("compute_s"), "ground_s": ground}
+    stage = {s.get("name"): s.get("seconds") for s in doc.get("stages", [])}
+    timing = doc.get("timing", {})
+    return {"compute_s": timing.get("compute_s"), "ground_s": stage.get("ground"), "icp_s": stage.get("icp"),
+            "registration_s": timing.get("registration_s")}
 
 
 def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]:
@@ -186,9 +186,7 @@ def timed(cmd: list[str], output: Path) -> dict:
 
     return {
         "returncode": 0,
-        "wall_s": median("wall_s"),
-        "compute_s": median("compute_s"),
-        "ground_s": median("ground_s"),
+        **{key: median(key) for key in ("wall_s", "compute_s", "ground_s", "icp_s", "registration_s")},
         "peak_mb": max(r["peak_mb"] for r in runs),
     }
 
@@ -204,7 +202,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         case.results["rigcal"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
         return
     case.results["rigcal"] = {**errors_of(calibration, files["truth"], files["depth"]), "wall_s": run["wall_s"],
-                              "compute_s": run["compute_s"], "ground_s": run["ground_s"], "peak_mb": run["peak_mb"]}
+                              "compute_s": run["compute_s"], "ground_s": run["ground_s"], "icp_s": run["icp_s"], "peak_mb": run["peak_mb"]}
     if case.from_truth:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
@@ -220,7 +218,7 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         run = timed([sys.executable, str(HERE / "recipe_cli.py"), str(files["depth"]), str(out)], out)
         if run["returncode"] == 0:
             case.results["recipe"] = {**errors_of(out, files["truth"], files["depth"]), "wall_s": run["wall_s"],
-                                      "compute_s": run["compute_s"], "peak_mb": run["peak_mb"]}
+                                      "compute_s": run["compute_s"], "registration_s": run["registration_s"], "peak_mb": run["peak_mb"]}
         else:
             case.results["recipe"] = {"failed": run["stderr"].strip().splitlines()[-1:]}
 
@@ -619,9 +617,27 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  extraction, and a whole process spends 0.5–1 s outside the computation (interpreter, imports, the",
               "  report); rigcal's own computation is two registration rounds (the second measures every pair again",
               "  where the first pose graph put it), which buys the basin rows above.",
+              *_speed_budget(cases),
               "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
               "  only relative to it. The 5 s target was met at speed index 0.71 (the whole process at 3.6 s at most) and",
               "  not at 1.32 (b7ce880's run, another day's machine: up to 6.4 s, the bare room slowest)."]
+    return lines
+
+
+def _speed_budget(cases: list[Case]) -> list[str]:
+    """What 8× would ask of rigcal's ICP stage, from the cases where both programs timed their parts."""
+    timed_parts = [c for c in cases if c.group == "accuracy" and c.results.get("rigcal", {}).get("icp_s")
+                   and c.results.get("recipe", {}).get("registration_s")]
+    if not timed_parts:
+        return []
+    lines = ["  Compute, by part (rigcal's ICP stage includes its bands; the recipe's registration its band cut):"]
+    for c in timed_parts:
+        ours, recipe = c.results["rigcal"], c.results["recipe"]
+        shared = ours["compute_s"] - ours["icp_s"]  # reading and the ground stage, which the recipe runs too
+        need = recipe["compute_s"] / 8 - shared
+        lines.append(f"  - {c.name}: reading and ground stage {shared:.2f} s; ICP stage {ours['icp_s']:.2f} s against the recipe's"
+                     f" registration {recipe['registration_s']:.2f} s ({recipe['registration_s'] / ours['icp_s']:.1f}×); 8× of the"
+                     f" whole would need the ICP stage in {need:.2f} s" + (" (impossible)." if need <= 0 else "."))
     return lines
 
 
