@@ -469,6 +469,35 @@ def test_max_partners_keeps_the_rig_connected_and_says_why_a_pair_is_skipped():
     assert {(p.source, p.target) for p in more} == {(p.source, p.target) for p in every}
 
 
+def test_a_pair_skipped_for_max_partners_stands_in_for_a_rejected_one(noise_free_small, monkeypatch):
+    """max_partners keeps a spanning tree of the overlaps; when ICP rejects a tree edge, a skipped pair
+    that joins the two sides is registered instead, and no camera is left uncalibrated for it."""
+    from dataclasses import replace
+
+    import rigcal_icp.stage as stage_module
+    from rigcal_icp.edge import Rejection
+
+    scene, levelled = noise_free_small
+    real, rejected = stage_module.register_pair, []
+
+    def register(source, target, pair, config, **kw):
+        outcome = real(source, target, pair, config, **kw)
+        if not rejected or rejected[0] == pair:  # the first (best-overlapping) tree edge, in every round
+            rejected[:1] = [pair]
+            return replace(outcome, rejection=Rejection("overlap", "rejected by the test"))
+        return outcome
+
+    monkeypatch.setattr(stage_module, "register_pair", register)
+    ctx = levelled()
+    report = IcpStage().run(ctx, IcpConfig.model_validate({"overlap": {"max_partners": 1}}))
+    names = scene.initial.names
+    tree = len(names) - 1
+    assert report.summary["pairs_registered"] > tree and report.summary["cameras_left_unchanged"] == []
+    assert any("rejected by the test" in w.message for w in ctx.warnings)
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < 0.05 and worst.translation_mm < 3.0  # a tree alone: 0.032° / 2.2 mm; before: 0.78° / 108 mm
+
+
 def test_edge_information_is_zero_along_unseen_directions_and_projection_keeps_them():
     floor = _plane_points([-3, 0, -2.5], [1, 0, 0], [0, 0, 1], 6, 5, 0.1)
     pts, nrm = floor[0], -floor[1]

@@ -43,9 +43,34 @@ def _shared(a: np.ndarray, b: np.ndarray) -> int:
     return len(np.intersect1d(a, b, assume_unique=True))
 
 
+class Components:
+    """Which cameras the pairs added so far connect (union-find)."""
+
+    def __init__(self, names: list[str], pairs: list[Pair] = ()) -> None:
+        self._group = {n: n for n in names}
+        for p in pairs:
+            self.join(p)
+
+    def root(self, n: str) -> str:
+        group = self._group
+        while group[n] != n:
+            group[n] = group[group[n]]
+            n = group[n]
+        return n
+
+    def join(self, pair: Pair) -> bool:
+        """Connect the pair's cameras; True if they were apart."""
+        a, b = self.root(pair.source), self.root(pair.target)
+        if a == b:
+            return False
+        self._group[a] = b
+        return True
+
+
 class Skipped(NamedTuple):
     pair: Pair
     reason: str
+    spare: bool = False  # overlapping enough, left out by ``max_partners`` only: a stand-in for a rejected pair
 
 
 def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple[list[Pair], list[Skipped]]:
@@ -72,7 +97,7 @@ def overlap_pairs(points: dict[str, np.ndarray], config: OverlapConfig) -> tuple
     if config.max_partners is None:
         return enough, skipped
     kept = _limit_partners(enough, names, config.max_partners)
-    skipped += [Skipped(p, f"both cameras already have {config.max_partners} or more partners (overlap.max_partners)")
+    skipped += [Skipped(p, f"both cameras already have {config.max_partners} or more partners (overlap.max_partners)", spare=True)
                 for p in enough if p not in kept]
     return kept, skipped
 
@@ -81,20 +106,8 @@ def _limit_partners(pairs: list[Pair], names: list[str], max_partners: int) -> l
     """The best-overlapping pairs that connect what ``pairs`` connects (a maximum spanning forest,
     whatever the degrees it needs), then more of the best while either camera has fewer than
     ``max_partners`` partners. Best overlap first, as ``pairs``."""
-    group = {n: n for n in names}
-
-    def root(n: str) -> str:
-        while group[n] != n:
-            group[n] = group[group[n]]
-            n = group[n]
-        return n
-
-    tree = set()
-    for k, p in enumerate(pairs):
-        a, b = root(p.source), root(p.target)
-        if a != b:
-            group[a] = b
-            tree.add(k)
+    forest = Components(names)
+    tree = {k for k, p in enumerate(pairs) if forest.join(p)}
     degree = {n: 0 for n in names}
     for k in tree:
         degree[pairs[k].source] += 1

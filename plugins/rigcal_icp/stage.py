@@ -25,7 +25,7 @@ from .config import IcpConfig
 from .edge import PairInputs, PairOutcome, register_pair
 from .fine import Level
 from .information import AXES
-from .overlap import Pair, Skipped, overlap_pairs, partners
+from .overlap import Components, Pair, Skipped, overlap_pairs, partners
 
 STAGE = "icp"
 POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
@@ -83,6 +83,8 @@ class IcpStage:
                 inputs = {b.name: self._inputs(b, config, coarse=False) for b in moved}
             applied = [solved[p.source] @ poses.invert(ground[p.source]) @ ground[p.target] @ poses.invert(solved[p.target]) for p in pairs]
             outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, applied)
+            if round_ == 1:
+                self._reconnect(ctx, inputs, pairs, outcomes, skipped, config)
             measured_at = solved
             ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
             accepted = [o for o in outcomes if o.accepted]
@@ -191,6 +193,24 @@ class IcpStage:
             else:
                 outcomes.append(register_pair(inputs[s], inputs[t], pair, config))
         return outcomes
+
+    @staticmethod
+    def _reconnect(ctx: StageContext, inputs, pairs: list[Pair], outcomes: list[PairOutcome], skipped: list[Skipped], config: IcpConfig) -> None:
+        """Where a rejected pair left cameras apart that a pair skipped for ``max_partners`` could join, register
+        those, best overlap first, until they join or none is left (in place: they move from ``skipped`` to
+        ``pairs`` and ``outcomes``). ``max_partners`` saves time; it must not cost a camera its calibration."""
+        joined = Components(list(inputs), [o.pair for o in outcomes if o.accepted])
+        for spare in [s for s in skipped if s.spare]:
+            p = spare.pair
+            if joined.root(p.source) == joined.root(p.target):
+                continue
+            ctx.progress(f"icp: pair {p.source} ↔ {p.target}, in place of a rejected one")
+            outcome = register_pair(inputs[p.source], inputs[p.target], p, config)
+            skipped.remove(spare)
+            pairs.append(p)
+            outcomes.append(outcome)
+            if outcome.accepted:
+                joined.join(p)
 
     @staticmethod
     def _points(ctx: StageContext, config: IcpConfig) -> dict[str, tuple[CameraPoints, UnprojectConfig | None]]:
@@ -348,7 +368,7 @@ class IcpStage:
                     entry["status"] = "rejected"
                     entry["reason"] = "inconsistent with the other edges (pose-graph innovation test)"
             report.edges.append(entry)
-        for p, reason in skipped:
+        for p, reason, _ in skipped:
             report.edges.append(
                 {"source": p.source, "target": p.target, "status": "skipped", "reason": reason, "overlap": round(p.overlap, 4)}
             )
