@@ -604,6 +604,27 @@ def test_damaged_record_framing_resumes_from_the_chunk_index(scene, tmp_path):
     assert_same_rig(ds, scene)
 
 
+def test_a_footer_pointing_into_the_data_does_not_hide_the_chunks_after_it(scene, tmp_path):
+    """Every record from the footer's summary offset on was taken for the summary: half the chunks
+    were silently dropped (2 of 4 frames per camera, no warning). From a fuzz helper's list."""
+    path = tmp_path / "f.mcap"
+    write_scene_mcap(scene, path, chunk_size=256 * 1024, compression="")
+    offsets = _chunk_offsets(path)
+    data = bytearray(path.read_bytes())
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02  # the Footer record: opcode, length, summary_start, ...
+    struct.pack_into("<Q", data, footer + 9, offsets[len(offsets) // 2])
+    bad = tmp_path / "bad_footer.mcap"
+    bad.write_bytes(bytes(data))
+    ds = read_mcap(bad)
+    assert all(o.frame_count == 4 for o in ds.observations.values())
+    assert [w for w in ds.warnings if "the footer says the summary starts" in w] == [
+        f"damaged: the footer says the summary starts at byte {offsets[len(offsets) // 2]}, inside the data; "
+        "the summary after the data end was read instead"
+    ]
+    assert_same_rig(ds, scene)
+
+
 def _with_damaged_chunk(scene, tmp_path: Path, k: int) -> Path:
     """The scene's recording (256 kB uncompressed chunks) with 64 bytes in the middle of chunk ``k`` zeroed."""
     path = tmp_path / "full.mcap"

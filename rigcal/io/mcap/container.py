@@ -139,6 +139,11 @@ class Container:
             notes.append(f"damaged: the record framing breaks at byte {c['offset']} although the footer is intact; {resumed}")
         elif lay.cut is not None or not lay.footer:
             notes.append(self._truncation_note())
+        elif lay.footer_summary_start is not None:
+            notes.append(
+                f"damaged: the footer says the summary starts at byte {lay.footer_summary_start}, inside the data; "
+                + ("the summary after the data end was read instead" if lay.summary_start else "read sequentially, without the index")
+            )
         elif lay.summary_start == 0:
             notes.append("has no summary section (no index or statistics): read sequentially")
         elif not lay.trailing_magic:
@@ -175,7 +180,8 @@ class Container:
         """Whether a chunk's message index may stand in for reading it: a complete, undamaged file whose
         summary lists its channels, so that no channel is defined only inside a chunk left unread."""
         lay = self.layout
-        return bool(lay.footer and lay.trailing_magic and lay.cut is None and lay.corrupt is None and lay.summary_start and self.channels)
+        return bool(lay.footer and lay.trailing_magic and lay.cut is None and lay.corrupt is None and lay.footer_summary_start is None
+                    and lay.summary_start and self.channels)
 
     def chunk_messages(self, rec: Record) -> dict[int, np.ndarray]:
         """The log times of the chunk's messages per channel id, from the Message Index records that follow

@@ -39,6 +39,7 @@ class Layout:
     data_end: bool
     trailing_magic: bool
     corrupt: dict | None = None  # framing broken mid-file but the footer is intact: {"offset", "resumed"}
+    footer_summary_start: int | None = None  # the footer's summary offset where it pointed into the data (ignored)
 
 
 def _frame(f, pos: int, size: int) -> tuple[list[Record], dict | None, int | None]:
@@ -110,6 +111,7 @@ def scan(f, size: int, path: Path) -> Layout:
                 records += summary
             else:
                 records.append(Record(Opcode.FOOTER, size - 8 - 20, 20))
+    summary_start, wrong = _checked_summary_start(records, summary_start or 0)
     footer = any(r.opcode == Opcode.FOOTER for r in records)
     trailing = False
     if footer:
@@ -117,7 +119,21 @@ def scan(f, size: int, path: Path) -> Layout:
         f.seek(last.offset + last.length)
         trailing = f.read(8) == MAGIC
     data_end = any(r.opcode == Opcode.DATA_END for r in records)
-    return Layout(size, records, cut, footer, summary_start or 0, data_end, trailing, corrupt)
+    return Layout(size, records, cut, footer, summary_start, data_end, trailing, corrupt, wrong)
+
+
+_DATA = (Opcode.CHUNK, Opcode.MESSAGE, Opcode.MESSAGE_INDEX, Opcode.DATA_END)
+
+
+def _checked_summary_start(records: list[Record], summary_start: int) -> tuple[int, int | None]:
+    """The summary section's offset, and the footer's where it points into the data section (where every
+    record from it on would be taken for the summary, and the chunks there silently dropped): then the
+    summary is taken to start after the Data End record, if there is one."""
+    if not summary_start or not any(r.opcode in _DATA and r.offset - 9 >= summary_start for r in records):
+        return summary_start, None
+    end = next((k for k, r in enumerate(records) if r.opcode == Opcode.DATA_END), None)
+    after = records[end + 1] if end is not None and end + 1 < len(records) else None
+    return (after.offset - 9 if after is not None and after.opcode != Opcode.FOOTER else 0), summary_start
 
 
 def message_index(content: bytes) -> tuple[int, np.ndarray]:
