@@ -257,7 +257,7 @@ def _copy_mcap(src: Path, dst: Path, edit) -> None:
 
     with open(src, "rb") as f:
         reader = make_reader(f)
-        summary = reader.get_summary()
+        summary, profile = reader.get_summary(), reader.get_header().profile
         messages = list(reader.iter_messages(log_time_order=False))
     counts: dict[str, int] = {}
     for _, channel, _ in messages:
@@ -265,17 +265,16 @@ def _copy_mcap(src: Path, dst: Path, edit) -> None:
     decoders = DecoderFactory()
     with open(dst, "wb") as out:
         writer = Writer(out, chunk_size=1)
-        writer.start(profile="ros2", library="test")
+        writer.start(profile=profile, library="test")
         schema_ids = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
         channel_ids = {c.id: writer.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id]) for c in summary.channels.values()}
         seen: dict[str, int] = {}
         tail = []
         for schema, channel, msg in messages:
             k = seen[channel.topic] = seen.get(channel.topic, -1) + 1
-            decoder = decoders.decoder_for(channel.message_encoding, schema)
-            encode = serialize_dynamic(schema.name, schema.data.decode())[schema.name]
-            for payload, at in edit(channel.topic, k, counts[channel.topic], msg.data, lambda d=msg.data, dec=decoder: dec(d)):
-                data = payload if isinstance(payload, bytes) else encode(payload)
+            decode = lambda data=msg.data, schema=schema, channel=channel: decoders.decoder_for(channel.message_encoding, schema)(data)  # noqa: E731
+            for payload, at in edit(channel.topic, k, counts[channel.topic], msg.data, decode):
+                data = payload if isinstance(payload, bytes) else serialize_dynamic(schema.name, schema.data.decode())[schema.name](payload)
                 if at is None:
                     writer.add_message(channel_ids[channel.id], msg.log_time, data, msg.publish_time, msg.sequence)
                 else:
@@ -319,15 +318,20 @@ def _ends_only_the_last_changed(k, count, m):
 
 
 @pytest.mark.parametrize(
-    "case", ["as written", "camera infos at the ends", "tf at the ends", "static tf again at the end", "first depth frame undecodable"]
+    "case", ["as written", "camera infos at the ends", "tf at the ends", "static tf again at the end", "first depth frame undecodable",
+             "camera mounts in one /tf message", "the window's camera infos undecodable", "foxglove"],
 )
 def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6, tmp_path, monkeypatch, case):
     """A replay reads each window; decompressing the whole recording for each was most of its time
     (a 1.4 GB, 60-frame HD720 recording: 6 s a window). A chunk logged outside the window is left unread
     when it holds only images, and camera infos or non-static transforms the window has too; the same
     dataset comes out, whichever camera info or transform the reader then takes."""
+    if case == "foxglove":
+        pytest.importorskip("foxglove_schemas_protobuf")
     written = tmp_path / "w.mcap"
-    meta = write_scene_mcap(scene6, written, tf_topic="/tf" if case == "tf at the ends" else None)
+    meta = write_scene_mcap(scene6, written, tf_topic="/tf" if case in ("tf at the ends", "camera mounts in one /tf message") else None,
+                            tf_layout="chain" if case == "camera mounts in one /tf message" else "direct",
+                            dialect="foxglove" if case == "foxglove" else "ros2")
     path = tmp_path / "one_message_per_chunk.mcap"
     period, rec = scene6.meta["frame_period_ns"], meta["recording_start_ns"]
     start = (scene6.raw_frames["cam0"]["timestamp_ns"][2] + LATENCY_NS - rec - period / 2) / 1e9
@@ -343,11 +347,22 @@ def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6,
             return [(data, None), (data, rec + int(1e9 * (start + end) / 2)), (moved, rec + 10**10)]
         if case == "first depth frame undecodable" and topic.endswith("depth_registered") and k == 0:
             return [(data[:40], None)]
+        if case == "the window's camera infos undecodable" and "camera_info" in topic and k in (2, 3):
+            return [(data[:30], None)]  # the reader falls back on the others: the last, fx 1 % larger
+        if case == "the window's camera infos undecodable" and "camera_info" in topic and k == count - 1:
+            return _ends_only_the_last_changed(k, count, decode())
+        if case == "camera mounts in one /tf message" and topic == "/tf":  # map → base_link at 10 Hz, the mounts once
+            m = decode()
+            m.transforms = [t for t in m.transforms if (t.child_frame_id == "base_link") == (k != 1)]
+            return [(m, None)]
         return [(data, None)]
 
     _copy_mcap(written, path, edit)
     read, skipped, total = _window_read_counts(path, start, end)
-    assert skipped > total / 3 and read + skipped == total
+    if case == "the window's camera infos undecodable":  # read again, all of it
+        assert (read, skipped) == (total, 0)
+    else:
+        assert skipped > total / 3 and read + skipped == total
     windowed = read_mcap(path, start=start, end=end)
     assert windowed.rig.names == scene6.initial.names and all(o.frame_count == 2 for o in windowed.observations.values())
     monkeypatch.setattr(Container, "indexed", property(lambda self: False))
@@ -355,7 +370,7 @@ def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6,
     _same_dataset(windowed, read_mcap(path, start=start, end=end))
     truth = read_mcap(written)
     name = scene6.initial.names[0]
-    if case == "camera infos at the ends":
+    if case in ("camera infos at the ends", "the window's camera infos undecodable"):
         assert windowed.rig.sensors[name].intrinsics.fx == pytest.approx(1.01 * truth.rig.sensors[name].intrinsics.fx)
     elif case in ("tf at the ends", "static tf again at the end"):
         moved = np.linalg.norm(windowed.rig.world_from_camera[name][:3, 3] - truth.rig.world_from_camera[name][:3, 3])

@@ -7,7 +7,7 @@ Reading::
     iter_frame_sets(path, *, start=None, end=None, sync_tolerance_ms=20.0, reference=None,
                     complete_only=True) -> Iterator[FrameSet]       # (time_ns, {camera: depth})
     describe_mcap(path, *, world_frame="map") -> dict                # for ``rigcal inspect``
-    recording_seconds(path) -> float                                 # its duration, from the index
+    recording_seconds(path) -> float                                 # its duration, without reading the messages
     is_mcap(path) -> bool                                            # which reader options apply
 
 Writing: :func:`write_scene_mcap` (a synthetic scene as a ZED-like ROS 2 or

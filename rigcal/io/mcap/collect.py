@@ -53,8 +53,8 @@ class Pass:
     first message of each image/info topic only (describe_mcap).
     """
 
-    def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None) -> None:
-        self.box, self.window, self.pixels = box, window, pixels
+    def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None, skip: bool = True) -> None:
+        self.box, self.window, self.pixels, self.skip = box, window, pixels, skip
         self.max_frames = max_frames
         self.want = want  # iter_frame_sets: callback(topic, image) for the second pass
         self.decoders = Decoders()
@@ -73,7 +73,7 @@ class Pass:
         self.tf: list[tuple[Tf, bool, str]] = []  # (transform, static, topic)
         self.ros1_images: dict[str, tuple[str, str]] = {}
         self.warned: set[str] = set()
-        self.in_window: set[int] = set()  # channel ids with messages in the window, by the file's index
+        self.channels_in_window: set[int] = set()  # channel ids with messages in the window, by the file's index
 
     def warn_once(self, key: str, message: str) -> None:
         if key not in self.warned:
@@ -81,50 +81,68 @@ class Pass:
             self.box.warnings.append(message)
 
     def run(self) -> "Pass":
-        skip = None
-        if self.pixels == "all" and self.want is None and (self.window.lo, self.window.hi) != (None, None) and self.box.indexed:
-            self.in_window = self.box.channels_between(self.window.lo, self.window.hi)
-            skip = self._skip_chunk
+        """Feed every message of the recording, leaving unread the chunks :meth:`_leave_unread` may skip.
+
+        If a camera info then failed to decode, the pass is made again reading everything: the
+        window's infos were what made the chunks outside it skippable.
+        """
+        if not self._may_skip():
+            return self._feed_all(None)
+        before = self.box.counters()
+        self.channels_in_window = self.box.channels_between(self.window)
+        self._feed_all(self._leave_unread)
+        if any(t.kind == "info" and t.bad_messages for t in self.topics.values()) and self.box.chunks_skipped:
+            self.box.restore(before)
+            return Pass(self.box, self.window, self.pixels, self.max_frames, self.want, skip=False).run()
+        return self
+
+    def _feed_all(self, skip) -> "Pass":
         for schema, channel, msg in self.box.messages(skip):
             self.feed(schema, channel, msg)
         return self
 
-    def _skip_chunk(self, chunk: Record) -> bool:
-        """Whether reading ``chunk`` can change nothing, and if so account for its messages as :meth:`feed` would.
+    def _may_skip(self) -> bool:
+        """A windowed read of the pixels, in a file whose index can be trusted to stand in for chunks."""
+        return self.skip and self.pixels == "all" and self.want is None and (self.window.lo, self.window.hi) != (None, None) and self.box.indexed
 
-        That is a chunk logged wholly outside the window whose message index lists only
-        channels already known, and of them only images (their frames outside the window are
-        counted, not decoded), channels that are not read, and camera infos and non-static
-        transforms that have messages inside the window too (the reader then takes those:
-        the window's last camera info, the transform nearest its middle). A long recording
-        replayed in many windows is then decompressed about once, not once per window.
+    def _leave_unread(self, chunk: Record) -> bool:
+        """Whether ``chunk`` is left unread: then its messages are counted here from its index, as :meth:`feed`
+        counts those outside the window. A long recording replayed in many windows is then decompressed
+        about once, not once per window.
+
+        That is a chunk whose index logs every message outside the window and lists only
+        channels already looked at, of them only images (outside the window their frames
+        are counted, not decoded), channels that are not read, and camera infos the
+        window has too (the reader takes the window's last one). A chunk holding
+        transforms is always read: the reader keeps one sample of every tf edge, and an
+        edge (a camera mount sent once, say) may come only outside the window.
         """
-        lo, hi = self.window.lo, self.window.hi
-        if chunk.log_start is None or not ((hi is not None and chunk.log_start > hi) or (lo is not None and chunk.log_end < lo)):
-            return False
         index = self.box.chunk_messages(chunk)
-        if not index:
+        if not index or any(self.window.contains_any(times) for times in index.values()):
             return False
         for channel_id in index:
             t = self.by_channel.get(channel_id)
-            if t is None:
-                return False  # its role is not known yet
+            if t is None or t.kind == "tf":
+                return False  # its role is not known yet, or a transform
             if t.kind == "image" and t.encoding is None:
                 return False  # not looked at yet: it may be depth, whose messages are counted
-            if t.kind == "tf" and t.static:
-                return False
-            if (t.kind == "info" or t.kind == "tf") and channel_id not in self.in_window:
+            if t.kind == "info" and channel_id not in self.channels_in_window:
                 return False
         for channel_id, times in index.items():
             t = self.by_channel[channel_id]
             t.count += len(times)
-            if t.role in ("depth", "confidence") and len(times):
-                first, last = int(times.min()), int(times.max())
-                t.first_log = first if t.first_log is None else min(t.first_log, first)
-                t.last_log = last if t.last_log is None else max(t.last_log, last)
-                if t.role == "depth":
-                    self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += len(times)
+            if len(times):
+                self._outside(t, int(times.min()), int(times.max()), len(times))
         return True
+
+    def _outside(self, t: Topic, first: int, last: int, n: int) -> None:
+        """Count ``n`` messages of ``t`` logged from ``first`` to ``last`` outside the window (depth and confidence)."""
+        if t.role not in ("depth", "confidence"):
+            return
+        t.first_log = first if t.first_log is None else min(t.first_log, first)
+        t.last_log = last if t.last_log is None else max(t.last_log, last)
+        if t.role == "depth":
+            self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += n
 
     def feed(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         """Take one message into account."""
@@ -150,12 +168,11 @@ class Pass:
         if t.role == "image" and t.encoding is not None:
             return  # a non-depth image topic: one look was enough (an undecodable message is not a look)
         if t.role in ("depth", "confidence"):
+            if self.pixels != "first" and not self.window.contains(msg.log_time):
+                self._outside(t, msg.log_time, msg.log_time, 1)
+                return  # outside the window: counted, not decoded
             t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
             t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)
-            if self.pixels != "first" and not self.window.contains(msg.log_time):
-                if t.role == "depth":
-                    self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += 1
-                return  # outside the window: counted, not decoded
         try:
             decoded = t.decode(msg.data)
             item = t.convert(decoded)

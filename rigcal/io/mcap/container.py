@@ -28,6 +28,9 @@ from .records import MAGIC, CrcError, Record, message_index, scan, unchunk
 from .text import seconds_text
 
 
+AHEAD = 4  # chunks being decompressed ahead of the one being decoded
+
+
 def open_mcap(path: str | Path) -> "Container":
     """The :class:`Container` of ``path``; one-line :class:`InputError` if it is not an MCAP file."""
     path = Path(path)
@@ -77,7 +80,7 @@ class Container:
         self.chunks_skipped = 0  # left unread by a caller's ``skip`` (see :meth:`messages`)
         self.messages_read = 0
         self.last_log_time: int | None = None
-        self._index: dict[int, dict] | None = None
+        self._index: dict[int, dict[int, np.ndarray] | None] | None = None  # chunk offset -> channel -> log times
         self.statistics = self._statistics()
         self.start_ns, self.end_ns = self._time_span()
         # Schemas and channels repeated in the summary: messages stay decodable even when
@@ -114,6 +117,11 @@ class Container:
                 except Exception:  # noqa: BLE001 - a damaged summary only costs the statistics
                     return None
         return None
+
+    @property
+    def duration_s(self) -> float | None:
+        """From the first to the last message's log time (None: no messages)."""
+        return None if self.start_ns is None else (self.end_ns - self.start_ns) / 1e9
 
     def _time_span(self) -> tuple[int | None, int | None]:
         st = self.statistics
@@ -178,10 +186,19 @@ class Container:
     @property
     def indexed(self) -> bool:
         """Whether a chunk's message index may stand in for reading it: a complete, undamaged file whose
-        summary lists its channels, so that no channel is defined only inside a chunk left unread."""
+        summary defines every channel and its schema (none is defined only inside a chunk left unread), and
+        whose indexes count as many messages as its statistics, where it has them."""
         lay = self.layout
-        return bool(lay.footer and lay.trailing_magic and lay.cut is None and lay.corrupt is None and lay.footer_summary_start is None
-                    and lay.summary_start and self.channels)
+        if not (lay.footer and lay.trailing_magic and lay.cut is None and lay.corrupt is None and lay.footer_summary_start is None
+                and lay.summary_start and self.channels):
+            return False
+        if any(c.schema_id and c.schema_id not in self.schemas for c in self.channels.values()):
+            return False
+        indexed = [self.chunk_messages(r) for r in self.layout.records if r.opcode == Opcode.CHUNK and not self._after_data(r)]
+        if any(c not in self.channels for index in indexed for c in index):
+            return False
+        st = self.statistics
+        return st is None or st.message_count == sum(len(t) for index in indexed for t in index.values())
 
     def chunk_messages(self, rec: Record) -> dict[int, np.ndarray]:
         """The log times of the chunk's messages per channel id, from the Message Index records that follow
@@ -201,26 +218,26 @@ class Container:
                     except (ValueError, struct.error):
                         self._index[at] = None  # unreadable: the chunk must be read
                         continue
-                    self._index[at][channel] = times
+                    known = self._index[at].get(channel)
+                    self._index[at][channel] = times if known is None else np.concatenate([known, times])
         return self._index.get(rec.offset) or {}
 
-    def channels_between(self, lo: int | None, hi: int | None) -> set[int]:
-        """The channel ids with an indexed message logged in [lo, hi] (``None``: open at that end)."""
-        out = set()
-        for rec in self.layout.records:
-            if rec.opcode != Opcode.CHUNK or rec.log_start is None:
-                continue
-            if (hi is not None and rec.log_start > hi) or (lo is not None and rec.log_end < lo):
-                continue
-            for channel, times in self.chunk_messages(rec).items():
-                inside = np.ones(len(times), dtype=bool)
-                if lo is not None:
-                    inside &= times >= lo
-                if hi is not None:
-                    inside &= times <= hi
-                if inside.any():
-                    out.add(channel)
-        return out
+    def channels_between(self, window) -> set[int]:
+        """The channel ids with an indexed message logged in the :class:`.window.Window` ``window``."""
+        return {
+            channel
+            for rec in self.layout.records if rec.opcode == Opcode.CHUNK
+            for channel, times in self.chunk_messages(rec).items() if window.contains_any(times)
+        }
+
+    def counters(self) -> tuple:
+        """What reading changes of the container, for :meth:`restore`."""
+        return len(self.warnings), self.chunks_read, self.chunks_bad, self.chunks_skipped, self.messages_read, self.last_log_time
+
+    def restore(self, counters: tuple) -> None:
+        """Undo the reading since :meth:`counters`, before reading again."""
+        n, self.chunks_read, self.chunks_bad, self.chunks_skipped, self.messages_read, self.last_log_time = counters
+        del self.warnings[n:]
 
     # -- records ------------------------------------------------------------------------
 
@@ -231,7 +248,7 @@ class Container:
         ahead of the decoding (zstd, lz4 and zlib release the GIL). A chunk for
         which ``skip(chunk)`` is true is not read at all (the caller accounts for
         its messages from :meth:`chunk_messages`); it is asked when the chunk is
-        queued, up to four chunks ahead of the message being yielded.
+        queued, up to ``AHEAD`` chunks ahead of the message being yielded.
         """
         records = iter(
             r for r in self.layout.records
@@ -244,7 +261,7 @@ class Container:
 
             def fill() -> None:
                 nonlocal done
-                while not done and len(pending) < 4:
+                while not done and len(pending) < AHEAD:
                     rec = next(records, None)
                     if rec is None or rec.opcode == Opcode.DATA_END:
                         done = True

@@ -17,7 +17,7 @@ from .window import Window
 def recording_seconds(path: str | Path) -> float:
     """How long the recording is, from its statistics (or its chunks' time spans), without reading its messages."""
     with open_mcap(path) as box:
-        return 0.0 if box.start_ns is None else (box.end_ns - box.start_ns) / 1e9
+        return box.duration_s or 0.0
 
 
 def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
@@ -107,7 +107,7 @@ def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
             "health": health,
             "start_ns": box.start_ns,
             "end_ns": box.end_ns,
-            "duration_s": None if box.start_ns is None else (box.end_ns - box.start_ns) / 1e9,
+            "duration_s": box.duration_s,
             "messages": box.messages_read,
             "chunks": {"read": box.chunks_read, "unreadable": box.chunks_bad},
             "topics": topics,

@@ -34,6 +34,11 @@ map, so ``read_mcap`` pools *every* frame of the window per camera (per-pixel
 median, :func:`rigcal.pooling.pool_median`; at most ``max_frames``, spread evenly)
 and uses the grouping only to check that the streams overlap (a warning
 otherwise); :func:`~.framesets.iter_frame_sets` yields the grouped sets themselves.
+A windowed read of a complete, indexed file leaves unread the chunks logged wholly
+outside the window that hold only images and camera infos the window also has: their
+message index counts them (:meth:`.collect.Pass._leave_unread`). Chunks with
+transforms are always read. Warnings about undecodable messages in chunks left
+unread are not given.
 
 Bad input: one :class:`~rigcal.errors.InputError` line naming the file (and the
 camera, topic or field), or, when the rest is usable, a warning. Warnings are

@@ -30,6 +30,15 @@ class Window:
     def contains(self, t: int) -> bool:
         return (self.lo is None or t >= self.lo) and (self.hi is None or t <= self.hi)
 
+    def contains_any(self, times: np.ndarray) -> bool:
+        """Whether any of the log times ``times`` is in the window."""
+        inside = np.ones(len(times), dtype=bool)
+        if self.lo is not None:
+            inside &= times >= self.lo
+        if self.hi is not None:
+            inside &= times <= self.hi
+        return bool(inside.any())
+
 
 def make_window(start, end, rec_start: int | None, path: Path) -> Window:
     """The window of ``start`` / ``end`` (see the module doc) for a recording starting at ``rec_start``."""
