@@ -17,7 +17,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, Header, Message, Schema, Statistics
@@ -26,7 +25,6 @@ from ...errors import InputError
 from ..signature import is_mcap  # noqa: F401  (re-exported by rigcal.io.mcap)
 from .records import MAGIC, CrcError, Record, message_index, scan, unchunk
 from .text import seconds_text
-
 
 AHEAD = 4  # chunks being decompressed ahead of the one being decoded
 
