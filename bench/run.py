@@ -619,8 +619,11 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  where the first pose graph put it), which buys the basin rows above.",
               *_speed_budget(cases),
               "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
-              "  only relative to it. The 5 s target was met at speed index 0.71 (the whole process at 3.6 s at most) and",
-              "  not at 1.32 (b7ce880's run, another day's machine: up to 6.4 s, the bare room slowest)."]
+              "  only relative to it, and even then only roughly. The 5 s target was met at 5ac62c6 (speed index 0.71, the",
+              "  whole process at 3.6 s at most), not at b7ce880 (1.32, up to 6.4 s) and not at e868ed0 (0.69–0.78, up to",
+              "  5.4 s, the bare room from 3°/10 cm): that day the recipe too took 16.7 s on the bare room against 10.1 s at",
+              "  5ac62c6, and 5a57a80's code timed back to back with e868ed0's took the same (2.57–2.92 s against 2.57–2.69 s",
+              "  of compute on the furnished room), so the machine was slower than its index says, not the code."]
     return lines
 
 
@@ -637,7 +640,8 @@ def _speed_budget(cases: list[Case]) -> list[str]:
         need = recipe["compute_s"] / 8 - shared
         lines.append(f"  - {c.name}: reading and ground stage {shared:.2f} s; ICP stage {ours['icp_s']:.2f} s against the recipe's"
                      f" registration {recipe['registration_s']:.2f} s ({recipe['registration_s'] / ours['icp_s']:.1f}×); 8× of the"
-                     f" whole would need the ICP stage in {need:.2f} s" + (" (impossible)." if need <= 0 else "."))
+                     + (f" whole would need the ICP stage in {need:.2f} s." if need > 0.005 else
+                        " whole is out of reach: the shared part alone is more than an eighth of the recipe's compute."))
     return lines
 
 
