@@ -14,19 +14,19 @@ def valid_depth(depth: np.ndarray) -> np.ndarray:
     return np.isfinite(depth) & (depth > 0)
 
 
-def _rows(frames: np.ndarray | Sequence[np.ndarray]) -> tuple[int, int, list[slice]]:
-    """Frame count, image shape and the row blocks to pool one at a time."""
+def _rows(frames: np.ndarray | Sequence[np.ndarray]) -> tuple[tuple[int, int], list[slice]]:
+    """The image shape and the row blocks to pool one at a time."""
     if isinstance(frames, np.ndarray):
         if frames.ndim != 3:
             raise ValueError("expected an (N, H, W) stack of frames")
-        n, shape = frames.shape[0], frames.shape[1:]
+        shape = frames.shape[1:]
     else:
         shapes = {np.shape(f) for f in frames}
         if len(shapes) != 1 or len(next(iter(shapes))) != 2:
             raise ValueError("expected frames of one (H, W) shape")
-        n, shape = len(frames), next(iter(shapes))
+        shape = next(iter(shapes))
     step = max(1, BLOCK_PIXELS // max(shape[1], 1))
-    return n, shape, [slice(r, min(r + step, shape[0])) for r in range(0, shape[0], step)]
+    return shape, [slice(r, min(r + step, shape[0])) for r in range(0, shape[0], step)]
 
 
 def _block(frames: np.ndarray | Sequence[np.ndarray], rows: slice) -> np.ndarray:
@@ -57,7 +57,7 @@ def _median(stack: np.ndarray, min_valid: int) -> np.ndarray:
 def pool_median(frames: np.ndarray | Sequence[np.ndarray], min_valid: int = 1) -> np.ndarray:
     """Median over the frames of the valid samples of an (N, H, W) stack or N (H, W) frames; NaN where
     fewer than ``min_valid``. Pooled a block of rows at a time: 30 HD720 frames take no second 110 MB."""
-    _, shape, blocks = _rows(frames)
+    shape, blocks = _rows(frames)
     out = np.empty(shape, dtype=np.float32)
     for rows in blocks:
         out[rows] = _median(_block(frames, rows), min_valid)
@@ -66,7 +66,7 @@ def pool_median(frames: np.ndarray | Sequence[np.ndarray], min_valid: int = 1) -
 
 def pool_confidence(frames: np.ndarray | Sequence[np.ndarray], depth_frames: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
     """Median ZED confidence of the samples that carried depth (lower = better)."""
-    _, shape, blocks = _rows(frames)
+    shape, blocks = _rows(frames)
     out = np.empty(shape, dtype=np.float32)
     for rows in blocks:
         conf = np.where(valid_depth(_block(depth_frames, rows)), _block(frames, rows), np.float32(np.nan))
