@@ -629,8 +629,9 @@ def render_targets(cases: list[Case]) -> list[str]:
 
 def _speed_budget(cases: list[Case]) -> list[str]:
     """What 8× would ask of rigcal's ICP stage, from the cases where both programs timed their parts."""
-    timed_parts = [c for c in cases if c.group == "accuracy" and c.results.get("rigcal", {}).get("icp_s")
-                   and c.results.get("recipe", {}).get("registration_s")]
+    timed_parts = [c for c in cases if c.group == "accuracy"
+                   and all(c.results.get("rigcal", {}).get(k) for k in ("icp_s", "compute_s"))
+                   and all(c.results.get("recipe", {}).get(k) for k in ("registration_s", "compute_s"))]
     if not timed_parts:
         return []
     lines = ["  Compute, by part (rigcal's ICP stage includes its bands; the recipe's registration its band cut):"]

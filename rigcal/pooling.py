@@ -22,6 +22,8 @@ def _rows(frames: np.ndarray | Sequence[np.ndarray]) -> tuple[tuple[int, int], l
         shape = frames.shape[1:]
     else:
         shapes = {np.shape(f) for f in frames}
+        if not shapes:
+            raise ValueError("no frames to pool")
         if len(shapes) != 1 or len(next(iter(shapes))) != 2:
             raise ValueError("expected frames of one (H, W) shape")
         shape = next(iter(shapes))
@@ -67,6 +69,8 @@ def pool_median(frames: np.ndarray | Sequence[np.ndarray], min_valid: int = 1) -
 def pool_confidence(frames: np.ndarray | Sequence[np.ndarray], depth_frames: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
     """Median ZED confidence of the samples that carried depth (lower = better)."""
     shape, blocks = _rows(frames)
+    if _rows(depth_frames)[0] != shape or len(frames) != len(depth_frames):
+        raise ValueError("confidence and depth frames differ in number or shape")
     out = np.empty(shape, dtype=np.float32)
     for rows in blocks:
         conf = np.where(valid_depth(_block(depth_frames, rows)), _block(frames, rows), np.float32(np.nan))

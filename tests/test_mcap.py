@@ -305,6 +305,23 @@ def _same_dataset(a, b) -> None:
         np.testing.assert_array_equal(oa.timestamps_ns, ob.timestamps_ns)
 
 
+def _damage_info_chunks(path: Path, start: float, end: float) -> int:
+    """Break the CRC of every chunk holding a camera info logged in the window (in place); how many."""
+    from rigcal.io.mcap.container import open_mcap
+    from rigcal.io.mcap.window import make_window
+
+    with open_mcap(path) as box:
+        window = make_window(start, end, box.start_ns, path)
+        infos = {c.id for c in box.channels.values() if "camera_info" in c.topic}
+        chunks = [r for r in box.layout.records if r.opcode == 0x06
+                  and any(ch in infos and window.contains_any(t) for ch, t in box.chunk_messages(r).items())]
+    data = bytearray(path.read_bytes())
+    for r in chunks:
+        data[r.offset + r.length - 8 : r.offset + r.length - 4] = b"\0\0\0\0"
+    path.write_bytes(bytes(data))
+    return len(chunks)
+
+
 def _ends_only_the_last_changed(k, count, m):
     """Keep a topic's first and last message; the last with fx 1 % larger, or a tf moved 5 cm."""
     if 0 < k < count - 1:
@@ -319,13 +336,14 @@ def _ends_only_the_last_changed(k, count, m):
 
 @pytest.mark.parametrize(
     "case", ["as written", "camera infos at the ends", "tf at the ends", "static tf again at the end", "first depth frame undecodable",
-             "camera mounts in one /tf message", "the window's camera infos undecodable", "foxglove"],
+             "camera mounts in one /tf message", "the window's camera infos undecodable", "the window's camera infos in damaged chunks",
+             "foxglove"],
 )
 def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6, tmp_path, monkeypatch, case):
     """A replay reads each window; decompressing the whole recording for each was most of its time
     (a 1.4 GB, 60-frame HD720 recording: 6 s a window). A chunk logged outside the window is left unread
-    when it holds only images, and camera infos or non-static transforms the window has too; the same
-    dataset comes out, whichever camera info or transform the reader then takes."""
+    when it holds only images and camera infos the window has too (never transforms); the same dataset
+    comes out, whichever camera info or transform the reader then takes."""
     if case == "foxglove":
         pytest.importorskip("foxglove_schemas_protobuf")
     written = tmp_path / "w.mcap"
@@ -349,7 +367,7 @@ def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6,
             return [(data[:40], None)]
         if case == "the window's camera infos undecodable" and "camera_info" in topic and k in (2, 3):
             return [(data[:30], None)]  # the reader falls back on the others: the last, fx 1 % larger
-        if case == "the window's camera infos undecodable" and "camera_info" in topic and k == count - 1:
+        if case.startswith("the window's camera infos") and "camera_info" in topic and k == count - 1:
             return _ends_only_the_last_changed(k, count, decode())
         if case == "camera mounts in one /tf message" and topic == "/tf":  # map → base_link at 10 Hz, the mounts once
             m = decode()
@@ -358,19 +376,20 @@ def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6,
         return [(data, None)]
 
     _copy_mcap(written, path, edit)
+    damaged = _damage_info_chunks(path, start, end) if case.endswith("damaged chunks") else 0
     read, skipped, total = _window_read_counts(path, start, end)
-    if case == "the window's camera infos undecodable":  # read again, all of it
-        assert (read, skipped) == (total, 0)
+    if case.startswith("the window's camera infos"):  # read again, all of it (but the damaged chunks)
+        assert skipped == 0 and read == total - damaged
     else:
         assert skipped > total / 3 and read + skipped == total
     windowed = read_mcap(path, start=start, end=end)
     assert windowed.rig.names == scene6.initial.names and all(o.frame_count == 2 for o in windowed.observations.values())
     monkeypatch.setattr(Container, "indexed", property(lambda self: False))
-    assert _window_read_counts(path, start, end) == (total, 0, total)
+    assert _window_read_counts(path, start, end)[1:] == (0, total)
     _same_dataset(windowed, read_mcap(path, start=start, end=end))
     truth = read_mcap(written)
     name = scene6.initial.names[0]
-    if case in ("camera infos at the ends", "the window's camera infos undecodable"):
+    if case in ("camera infos at the ends", "the window's camera infos undecodable", "the window's camera infos in damaged chunks"):
         assert windowed.rig.sensors[name].intrinsics.fx == pytest.approx(1.01 * truth.rig.sensors[name].intrinsics.fx)
     elif case in ("tf at the ends", "static tf again at the end"):
         moved = np.linalg.norm(windowed.rig.world_from_camera[name][:3, 3] - truth.rig.world_from_camera[name][:3, 3])

@@ -74,6 +74,7 @@ class Pass:
         self.ros1_images: dict[str, tuple[str, str]] = {}
         self.warned: set[str] = set()
         self.channels_in_window: set[int] = set()  # channel ids with messages in the window, by the file's index
+        self.infos_unread = False  # camera infos were left unread (in chunks outside the window)
 
     def warn_once(self, key: str, message: str) -> None:
         if key not in self.warned:
@@ -83,18 +84,26 @@ class Pass:
     def run(self) -> "Pass":
         """Feed every message of the recording, leaving unread the chunks :meth:`_leave_unread` may skip.
 
-        If a camera info then failed to decode, the pass is made again reading everything: the
-        window's infos were what made the chunks outside it skippable.
+        Camera infos outside the window are left unread because the window has some of its own; if
+        a camera with frames in the window then has none that could be read (undecodable, in a
+        damaged chunk, of another frame_id), the reader falls back on the infos outside the window,
+        so the pass is made again reading everything.
         """
         if not self._may_skip():
             return self._feed_all(None)
         before = self.box.counters()
         self.channels_in_window = self.box.channels_between(self.window)
         self._feed_all(self._leave_unread)
-        if any(t.kind == "info" and t.bad_messages for t in self.topics.values()) and self.box.chunks_skipped:
+        if self.infos_unread and not self._window_has_infos():
             self.box.restore(before)
             return Pass(self.box, self.window, self.pixels, self.max_frames, self.want, skip=False).run()
         return self
+
+    def _window_has_infos(self) -> bool:
+        """Every camera with depth frames in the window has a camera info read in the window."""
+        cameras = {fid for fid, _ in self.stamps}
+        covered = {i.frame_id.lstrip("/") for i in self.infos if self.window.contains(i.log_time)}
+        return cameras <= covered
 
     def _feed_all(self, skip) -> "Pass":
         for schema, channel, msg in self.box.messages(skip):
@@ -131,6 +140,7 @@ class Pass:
         for channel_id, times in index.items():
             t = self.by_channel[channel_id]
             t.count += len(times)
+            self.infos_unread |= t.kind == "info"
             if len(times):
                 self._outside(t, int(times.min()), int(times.max()), len(times))
         return True

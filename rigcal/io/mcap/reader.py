@@ -37,8 +37,8 @@ otherwise); :func:`~.framesets.iter_frame_sets` yields the grouped sets themselv
 A windowed read of a complete, indexed file leaves unread the chunks logged wholly
 outside the window that hold only images and camera infos the window also has: their
 message index counts them (:meth:`.collect.Pass._leave_unread`). Chunks with
-transforms are always read. Warnings about undecodable messages in chunks left
-unread are not given.
+transforms are always read. What only a chunk left unread would have told (an
+undecodable message, a failed CRC) is not warned about.
 
 Bad input: one :class:`~rigcal.errors.InputError` line naming the file (and the
 camera, topic or field), or, when the rest is usable, a warning. Warnings are
