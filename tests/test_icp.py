@@ -469,7 +469,8 @@ def test_max_partners_keeps_the_rig_connected_and_says_why_a_pair_is_skipped():
     assert {(p.source, p.target) for p in more} == {(p.source, p.target) for p in every}
 
 
-def test_a_pair_skipped_for_max_partners_stands_in_for_a_rejected_one(noise_free_small, monkeypatch):
+@pytest.mark.parametrize("when", ["every round", "round 2 only"])
+def test_a_pair_skipped_for_max_partners_stands_in_for_a_rejected_one(noise_free_small, monkeypatch, when):
     """max_partners keeps a spanning tree of the overlaps; when ICP rejects a tree edge, a skipped pair
     that joins the two sides is registered instead, and no camera is left uncalibrated for it."""
     from dataclasses import replace
@@ -482,7 +483,7 @@ def test_a_pair_skipped_for_max_partners_stands_in_for_a_rejected_one(noise_free
 
     def register(source, target, pair, config, **kw):
         outcome = real(source, target, pair, config, **kw)
-        if not rejected or rejected[0] == pair:  # the first (best-overlapping) tree edge, in every round
+        if (when == "every round" or "applied" in kw) and (not rejected or rejected[0] == pair):  # the first tree edge
             rejected[:1] = [pair]
             return replace(outcome, rejection=Rejection("overlap", "rejected by the test"))
         return outcome
@@ -493,7 +494,8 @@ def test_a_pair_skipped_for_max_partners_stands_in_for_a_rejected_one(noise_free
     names = scene.initial.names
     tree = len(names) - 1
     assert report.summary["pairs_registered"] > tree and report.summary["cameras_left_unchanged"] == []
-    assert any("rejected by the test" in w.message for w in ctx.warnings)
+    assert report.summary["rounds"] == 2 and any("rejected by the test" in w.message for w in ctx.warnings)
+    assert len(report.edges) == report.summary["pairs_registered"] + report.summary["pairs_skipped"]
     worst = _worst(ctx, scene)
     assert worst.rotation_deg < 0.05 and worst.translation_mm < 3.0  # a tree alone: 0.032° / 2.2 mm; before: 0.78° / 108 mm
 

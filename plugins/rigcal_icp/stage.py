@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from typing import ClassVar
 
 import numpy as np
@@ -31,6 +32,11 @@ STAGE = "icp"
 POINTS_CACHE_KEY = "camera_points"  # written by the ground stage: {name: CameraPoints}
 POINTS_CONFIG_KEY = "camera_points_config"  # ... with the UnprojectConfig (as a dict) they were made with
 GROUND_FAILURE_FLAGS = ("no_floor", "floor_inconsistent")
+
+
+def _applied(pair: Pair, ground: dict[str, np.ndarray], solved: dict[str, np.ndarray]) -> np.ndarray:
+    """The pair's correction since the ground stage, source → target, where ``solved`` put the cameras."""
+    return solved[pair.source] @ poses.invert(ground[pair.source]) @ ground[pair.target] @ poses.invert(solved[pair.target])
 
 
 def in_parallel(fn, items: list) -> list:
@@ -81,19 +87,18 @@ class IcpStage:
                 voxels = [f * config.band.voxel_size for f in config.fine.levels]
                 moved = in_parallel(lambda b: band_at(b, solved[b.name], voxels, config.band), list(bands.values()))
                 inputs = {b.name: self._inputs(b, config, coarse=False) for b in moved}
-            applied = [solved[p.source] @ poses.invert(ground[p.source]) @ ground[p.target] @ poses.invert(solved[p.target]) for p in pairs]
-            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, applied)
-            if round_ == 1:
-                self._reconnect(ctx, inputs, pairs, outcomes, skipped, config)
+            applied_to = partial(_applied, ground=ground, solved=solved)
+            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, [applied_to(p) for p in pairs])
+            self._reconnect(ctx, inputs, pairs, outcomes, skipped, config, applied_to if round_ > 1 else None)
             measured_at = solved
             ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
             accepted = [o for o in outcomes if o.accepted]
             edges = [o.edge(measured_at[o.pair.source], measured_at[o.pair.target]) for o in accepted]
             result = posegraph.solve(ground, rig.reference, edges, config.graph, priors, start=measured_at)
             if last is not None and self._unsettled(ctx, last[0], result, round_):
-                result, outcomes, accepted = last
+                result, outcomes, accepted, skipped = last
                 break
-            last = (result, outcomes, accepted)
+            last = (result, outcomes, accepted, list(skipped))
             rounds_used = round_
             solved = result.poses
             unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
@@ -195,17 +200,21 @@ class IcpStage:
         return outcomes
 
     @staticmethod
-    def _reconnect(ctx: StageContext, inputs, pairs: list[Pair], outcomes: list[PairOutcome], skipped: list[Skipped], config: IcpConfig) -> None:
+    def _reconnect(ctx: StageContext, inputs, pairs: list[Pair], outcomes: list[PairOutcome], skipped: list[Skipped], config: IcpConfig,
+                   applied_to=None) -> None:
         """Where a rejected pair left cameras apart that a pair skipped for ``max_partners`` could join, register
         those, best overlap first, until they join or none is left (in place: they move from ``skipped`` to
-        ``pairs`` and ``outcomes``). ``max_partners`` saves time; it must not cost a camera its calibration."""
+        ``pairs`` and ``outcomes``). ``max_partners`` saves time; it must not cost a camera its calibration.
+        In a later round (``applied_to``: a pair's correction since the ground stage) fine stage only, as
+        the others. A pair the pose graph's consistency test rejects is not made up for."""
         joined = Components(list(inputs), [o.pair for o in outcomes if o.accepted])
         for spare in [s for s in skipped if s.spare]:
             p = spare.pair
             if joined.root(p.source) == joined.root(p.target):
                 continue
             ctx.progress(f"icp: pair {p.source} ↔ {p.target}, in place of a rejected one")
-            outcome = register_pair(inputs[p.source], inputs[p.target], p, config)
+            extra = {} if applied_to is None else {"applied": applied_to(p)}
+            outcome = register_pair(inputs[p.source], inputs[p.target], p, config, **extra)
             skipped.remove(spare)
             pairs.append(p)
             outcomes.append(outcome)
