@@ -305,6 +305,24 @@ def _same_dataset(a, b) -> None:
         np.testing.assert_array_equal(oa.timestamps_ns, ob.timestamps_ns)
 
 
+def test_an_index_that_leaves_out_a_channel_is_not_trusted(scene6, tmp_path):
+    """A chunk's message indexes must list what the summary's chunk index does (here without statistics,
+    which would otherwise show the missing messages): else a chunk with /tf_static could be left unread."""
+    path = tmp_path / "w.mcap"
+    write_scene_mcap(scene6, path)
+    with Container(path) as box:
+        assert box.indexed
+        first_index = next(r for r in box.layout.records if r.opcode == 0x07)
+        statistics = next(r for r in box.layout.records if r.opcode == 0x0B)
+    data = bytearray(path.read_bytes())
+    data[first_index.offset - 9] = data[statistics.offset - 9] = 0x80  # unknown opcodes: skipped by readers
+    broken = tmp_path / "partial_index.mcap"
+    broken.write_bytes(bytes(data))
+    with Container(broken) as box:
+        assert box.statistics is None and not box.indexed
+    assert_same_rig(read_mcap(broken, start=0.1, end=0.3), scene6)
+
+
 def _damage_info_chunks(path: Path, start: float, end: float) -> int:
     """Break the CRC of every chunk holding a camera info logged in the window (in place); how many."""
     from rigcal.io.mcap.container import open_mcap

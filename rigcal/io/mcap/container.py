@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Header, Message, Schema, Statistics
+from mcap.records import Channel, ChunkIndex, Header, Message, Schema, Statistics
 
 from ...errors import InputError
 from ..signature import is_mcap  # noqa: F401  (re-exported by rigcal.io.mcap)
@@ -192,11 +192,27 @@ class Container:
             return False
         if any(c.schema_id and c.schema_id not in self.schemas for c in self.channels.values()):
             return False
-        indexed = [self.chunk_messages(r) for r in self.layout.records if r.opcode == Opcode.CHUNK and not self._after_data(r)]
+        chunks = [r for r in self.layout.records if r.opcode == Opcode.CHUNK and not self._after_data(r)]
+        indexed = [self.chunk_messages(r) for r in chunks]
         if any(c not in self.channels for index in indexed for c in index):
             return False
+        listed = self._summary_chunk_channels()
+        if any(listed.get(r.offset - 9, set(index)) != set(index) for r, index in zip(chunks, indexed)):
+            return False  # a chunk's message indexes and the summary's chunk index disagree on its channels
         st = self.statistics
         return st is None or st.message_count == sum(len(t) for index in indexed for t in index.values())
+
+    def _summary_chunk_channels(self) -> dict[int, set[int]]:
+        """Per chunk (record offset), the channels the summary's Chunk Index lists for it."""
+        out: dict[int, set[int]] = {}
+        for rec in self.layout.records:
+            if rec.opcode == Opcode.CHUNK_INDEX and self._after_data(rec):
+                try:
+                    ci = ChunkIndex.read(self._stream(rec))
+                except Exception:  # noqa: BLE001 - a damaged summary record: the data's own indexes stand
+                    continue
+                out[ci.chunk_start_offset] = set(ci.message_index_offsets)
+        return out
 
     def chunk_messages(self, rec: Record) -> dict[int, np.ndarray]:
         """The log times of the chunk's messages per channel id, from the Message Index records that follow
