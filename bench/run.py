@@ -122,6 +122,14 @@ def errors_of(calibration: Path, truth: Path, depth: Path) -> dict:
     # Every camera's own levelling error, the reference's too: what prior_std_deg / height_prior_std_mm claim.
     out["levelling"] = {"tilt_deg": [round(e.gravity_deg, 5) for e in errs.values()],
                         "height_mm": [round(e.height_mm, 3) for e in errs.values()]}
+    # The cameras the ICP stage tied to the reference (no icp_* flag): what registration did, apart from
+    # the cameras it could not reach and left as the ground stage put them.
+    entries = est.extra.get("sensor_entries", {})
+    tied = [e for n, e in errs.items() if n != truth_cal.reference
+            and not any(str(f).startswith("icp_") for f in entries.get(n, {}).get("flags", []))]
+    if tied and len(tied) < len(others):
+        out["tied"] = {"cameras": len(tied), "rotation_deg": max(e.rotation_deg for e in tied),
+                       "translation_mm": max(e.translation_mm for e in tied)}
     ratios = uncertainty_ratios(est.extra["sensor_entries"], axis_errors(est_rig, truth_rig), truth_cal.reference)
     if ratios:
         out["error_over_std"] = ratios
@@ -517,7 +525,10 @@ def render_targets(cases: list[Case]) -> list[str]:
     for c in cases:
         if c.real and "translation_mm" in c.results.get("rigcal", {}):
             rr, tt = err(c)
-            add(f"{c.name}: within 1° / 40 mm of the data set's poses", f"{rr:.2f}° / {tt:.1f} mm", rr <= 1.0 and tt <= 40)
+            tied = c.results["rigcal"].get("tied")
+            also = (f" (the {tied['cameras']} cameras the edges tie to the reference: {tied['rotation_deg']:.2f}° / "
+                    f"{tied['translation_mm']:.1f} mm)") if tied else ""
+            add(f"{c.name}: within 1° / 40 mm of the data set's poses", f"{rr:.2f}° / {tt:.1f} mm{also}", rr <= 1.0 and tt <= 40)
     four = [c for c in cases if c.group == "accuracy" and c.scene != "corridor" and c.real is None and "wall_s" in c.results.get("rigcal", {})]
     if four:
         add("4 HD720 cameras: whole process within 5 s", f"{max(c.results['rigcal']['wall_s'] for c in four):.1f} s at most",
