@@ -18,6 +18,7 @@ from .errors import InputError
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import read_mcap, recording_seconds
+from .io.mcap.collect import ChunkCache
 import numpy as np
 
 from . import poses
@@ -118,11 +119,12 @@ def replay_validate(
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors = [], [], {}, []
+    cache = ChunkCache()  # what one window read of the others' chunks, transforms and camera infos
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
         try:
-            dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False)
+            dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False, cache=cache)
             v = validate(dataset, calibration, tol, stage=stage)
         except InputError as exc:
             errors.append(exc)

@@ -284,13 +284,13 @@ def _copy_mcap(src: Path, dst: Path, edit) -> None:
         writer.finish()
 
 
-def _window_read_counts(path: Path, start: float, end: float) -> tuple[int, int, int]:
+def _window_read_counts(path: Path, start: float, end: float, cache=None) -> tuple[int, int, int]:
     from rigcal.io.mcap.collect import Pass
     from rigcal.io.mcap.container import open_mcap
     from rigcal.io.mcap.window import make_window
 
     with open_mcap(path) as box:
-        Pass(box, make_window(start, end, box.start_ns, path), "all").run()
+        Pass(box, make_window(start, end, box.start_ns, path), "all", cache=cache).run()
         return box.chunks_read, box.chunks_skipped, box.chunks_total
 
 
@@ -303,6 +303,44 @@ def _same_dataset(a, b) -> None:
         np.testing.assert_array_equal(oa.depth, ob.depth)
         np.testing.assert_array_equal(oa.confidence, ob.confidence)
         np.testing.assert_array_equal(oa.timestamps_ns, ob.timestamps_ns)
+
+
+@pytest.mark.parametrize("case", ["/tf at 10 Hz in every chunk", "camera mounts in one /tf message"])
+def test_a_replay_s_later_windows_take_the_transforms_of_chunks_an_earlier_one_read(scene6, tmp_path, monkeypatch, case):
+    """With /tf in every chunk (the ZED wrapper publishes odom → camera at the frame rate) no chunk could be
+    left unread, and each window of a replay decompressed the whole recording. Windows sharing a cache
+    feed the transforms and camera infos of the chunks an earlier window read, and read the same."""
+    from rigcal.io.mcap.collect import ChunkCache
+    from rigcal.replay import time_windows
+
+    path = tmp_path / "w.mcap"
+    if case == "/tf at 10 Hz in every chunk":
+        write_scene_mcap(scene6, path, tf_topic="/tf", tf_layout="chain", chunk_size=96 * 1024)
+    else:
+        written = tmp_path / "written.mcap"
+        write_scene_mcap(scene6, written, tf_topic="/tf", tf_layout="chain")
+
+        def edit(topic, k, count, data, decode):
+            if topic != "/tf":
+                return [(data, None)]
+            m = decode()  # map → base_link at 10 Hz, the mounts once, in the first window
+            m.transforms = [t for t in m.transforms if (t.child_frame_id == "base_link") == (k != 1)]
+            return [(m, None)]
+
+        _copy_mcap(written, path, edit)
+    with Container(path) as box:
+        duration = box.duration_s
+    windows = time_windows(duration + 1e-6, None, 3)
+    cache, with_cache = ChunkCache(), []
+    for start, end in windows:
+        with_cache.append(_window_read_counts(path, start, end, cache))
+        assert with_cache[-1][0] + with_cache[-1][1] == with_cache[-1][2]
+    cache, datasets = ChunkCache(), [read_mcap(path, start=a, end=b, cache=cache) for a, b in windows]
+    without = [_window_read_counts(path, a, b) for a, b in windows]
+    assert sum(n for _, n, _ in with_cache[1:]) > sum(n for _, n, _ in without[1:])
+    monkeypatch.setattr(Container, "indexed", property(lambda self: False))
+    for dataset, (a, b) in zip(datasets, windows):
+        _same_dataset(dataset, read_mcap(path, start=a, end=b))
 
 
 def test_an_index_that_leaves_out_a_channel_is_not_trusted(scene6, tmp_path):

@@ -13,7 +13,7 @@ import numpy as np
 from mcap.records import Channel, Message, Schema
 
 from .cameras import camera_name
-from .container import Container
+from .container import Container, Stand
 from .images import DEPTH_SCALE, confidence_array, depth_array
 from .messages import Decoders, Image, Info, Tf, Topic, make_topic, ros1_image_encoding
 from .records import Record
@@ -45,6 +45,24 @@ class Decimator:
         return halved
 
 
+class ChunkCache:
+    """The camera infos and transforms of the chunks one windowed read went through, for the next reads of
+    the same file (a replay's windows): a chunk outside a later window is then left unread even where it
+    holds them, and its cached ones are fed in its place, so every window sees what a full read would."""
+
+    def __init__(self) -> None:
+        self.file: tuple[str, int] | None = None  # (path, size) of the file the cache is of
+        self.whole: set[int] = set()  # chunks read to their end without damage
+        self.messages: dict[int, list] = defaultdict(list)  # chunk offset -> its (schema, channel, message) infos and tf
+
+    def of(self, box: Container) -> "ChunkCache":
+        """The cache, emptied first if it was of another file."""
+        key = (str(box.path), box.layout.size)
+        if self.file != key:
+            self.file, self.whole, self.messages = key, set(), defaultdict(list)
+        return self
+
+
 class Pass:
     """Walk the messages once and gather topics, depth frames, camera infos and transforms.
 
@@ -53,8 +71,10 @@ class Pass:
     first message of each image/info topic only (describe_mcap).
     """
 
-    def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None, skip: bool = True) -> None:
+    def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None, skip: bool = True,
+                 cache: ChunkCache | None = None) -> None:
         self.box, self.window, self.pixels, self.skip = box, window, pixels, skip
+        self.cache = cache.of(box) if cache is not None else None
         self.max_frames = max_frames
         self.want = want  # iter_frame_sets: callback(topic, image) for the second pass
         self.decoders = Decoders()
@@ -90,13 +110,19 @@ class Pass:
         so the pass is made again reading everything.
         """
         if not self._may_skip():
-            return self._feed_all(None)
+            return self._feed_all(None)._remember()
         before = self.box.counters()
         self.channels_in_window = self.box.channels_between(self.window)
         self._feed_all(self._leave_unread)
         if self.infos_unread and not self._window_has_infos():
             self.box.restore(before)
-            return Pass(self.box, self.window, self.pixels, self.max_frames, self.want, skip=False).run()
+            return Pass(self.box, self.window, self.pixels, self.max_frames, self.want, skip=False, cache=self.cache).run()
+        return self._remember()
+
+    def _remember(self) -> "Pass":
+        """Keep in the cache which chunks this pass read whole (their infos and tf are in it now)."""
+        if self.cache is not None:
+            self.cache.whole |= self.box.chunks_whole
         return self
 
     def _window_has_infos(self) -> bool:
@@ -114,36 +140,41 @@ class Pass:
         """A windowed read of the pixels, in a file whose index can be trusted to stand in for chunks."""
         return self.skip and self.pixels == "all" and self.want is None and (self.window.lo, self.window.hi) != (None, None) and self.box.indexed
 
-    def _leave_unread(self, chunk: Record) -> bool:
-        """Whether ``chunk`` is left unread: then its messages are counted here from its index, as :meth:`feed`
-        counts those outside the window. A long recording replayed in many windows is then decompressed
-        about once, not once per window.
+    def _leave_unread(self, chunk: Record) -> Stand | None:
+        """What stands in for ``chunk`` if it is left unread (None: read it). Its images are counted here
+        from its index, as :meth:`feed` counts those outside the window. A long recording replayed in
+        many windows is then decompressed about once, not once per window.
 
         That is a chunk whose index logs every message outside the window and lists only
         channels already looked at, of them only images (outside the window their frames
-        are counted, not decoded), channels that are not read, and camera infos the
-        window has too (the reader takes the window's last one). A chunk holding
-        transforms is always read: the reader keeps one sample of every tf edge, and an
-        edge (a camera mount sent once, say) may come only outside the window.
+        are counted, not decoded), channels that are not read, and camera infos and
+        transforms. Those are fed from the cache where an earlier read of the file went
+        through the chunk; else a chunk holding transforms is read (the reader keeps one
+        sample of every tf edge, and an edge, a camera mount sent once say, may come only
+        outside the window), and one holding camera infos is left unread only if the
+        window has infos of the same channel (the reader takes the window's last one).
         """
         index = self.box.chunk_messages(chunk)
         if not index or any(self.window.contains_any(times) for times in index.values()):
-            return False
+            return None
+        cached = self.cache is not None and chunk.offset in self.cache.whole
         for channel_id in index:
             t = self.by_channel.get(channel_id)
-            if t is None or t.kind == "tf":
-                return False  # its role is not known yet, or a transform
+            if t is None:
+                return None  # its role is not known yet
             if t.kind == "image" and t.encoding is None:
-                return False  # not looked at yet: it may be depth, whose messages are counted
-            if t.kind == "info" and channel_id not in self.channels_in_window:
-                return False
+                return None  # not looked at yet: it may be depth, whose messages are counted
+            if not cached and (t.kind == "tf" or (t.kind == "info" and channel_id not in self.channels_in_window)):
+                return None
         for channel_id, times in index.items():
             t = self.by_channel[channel_id]
+            if cached and t.kind in ("tf", "info"):
+                continue  # fed from the cache
             t.count += len(times)
             self.infos_unread |= t.kind == "info"
             if len(times):
                 self._outside(t, int(times.min()), int(times.max()), len(times))
-        return True
+        return Stand(self.cache.messages.get(chunk.offset, ()) if cached else ())
 
     def _outside(self, t: Topic, first: int, last: int, n: int) -> None:
         """Count ``n`` messages of ``t`` logged from ``first`` to ``last`` outside the window (depth and confidence)."""
@@ -183,6 +214,9 @@ class Pass:
                 return  # outside the window: counted, not decoded
             t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
             t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)
+        at = self.box.chunk_reading
+        if self.cache is not None and t.kind in ("tf", "info") and at is not None and at not in self.cache.whole:
+            self.cache.messages[at].append((schema, channel, msg))
         try:
             decoded = t.decode(msg.data)
             item = t.convert(decoded)

@@ -29,6 +29,10 @@ from .text import seconds_text
 AHEAD = 4  # chunks being decompressed ahead of the one being decoded
 
 
+class Stand(list):
+    """What stands in for a chunk left unread: the messages to yield in its place (in file order)."""
+
+
 def open_mcap(path: str | Path) -> "Container":
     """The :class:`Container` of ``path``; one-line :class:`InputError` if it is not an MCAP file."""
     path = Path(path)
@@ -76,6 +80,8 @@ class Container:
         self.chunks_read = 0
         self.chunks_bad = 0
         self.chunks_skipped = 0  # left unread by a caller's ``skip`` (see :meth:`messages`)
+        self.chunk_reading: int | None = None  # offset of the chunk whose messages are being yielded
+        self.chunks_whole: set[int] = set()  # offsets of the chunks read to their end without damage
         self.messages_read = 0
         self.last_log_time: int | None = None
         self._index: dict[int, dict[int, np.ndarray] | None] | None = None  # chunk offset -> channel -> log times
@@ -255,14 +261,15 @@ class Container:
 
     # -- records ------------------------------------------------------------------------
 
-    def messages(self, skip: Callable[[Record], bool] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def messages(self, skip: Callable[[Record], Stand | None] | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """Every readable message in file order; chunk failures become warnings.
 
         Chunks are decompressed and CRC-checked by two worker threads a few chunks
         ahead of the decoding (zstd, lz4 and zlib release the GIL). A chunk for
-        which ``skip(chunk)`` is true is not read at all (the caller accounts for
-        its messages from :meth:`chunk_messages`); it is asked when the chunk is
-        queued, up to ``AHEAD`` chunks ahead of the message being yielded.
+        which ``skip(chunk)`` gives a :class:`Stand` is not read at all: the Stand's
+        messages are yielded in its place (the caller accounts for the rest from
+        :meth:`chunk_messages`). ``skip`` is asked when the chunk is queued, up to
+        ``AHEAD`` chunks ahead of the message being yielded.
         """
         records = iter(
             r for r in self.layout.records
@@ -280,8 +287,10 @@ class Container:
                     if rec is None or rec.opcode == Opcode.DATA_END:
                         done = True
                         return
-                    if skip is not None and rec.opcode == Opcode.CHUNK and skip(rec):
+                    stand = skip(rec) if skip is not None and rec.opcode == Opcode.CHUNK else None
+                    if stand is not None:
                         self.chunks_skipped += 1
+                        pending.append((rec, stand))
                         continue
                     self.f.seek(rec.offset)
                     raw = self.f.read(rec.length)
@@ -291,6 +300,10 @@ class Container:
             while pending:
                 rec, item = pending.popleft()
                 fill()
+                self.chunk_reading = None
+                if isinstance(item, Stand):
+                    yield from item
+                    continue
                 if rec.opcode != Opcode.CHUNK:
                     try:
                         parsed = self._parse(rec.opcode, memoryview(item))
@@ -306,6 +319,7 @@ class Container:
                     self._bad_chunk(rec, exc)
                     continue
                 self.chunks_read += 1
+                self.chunk_reading = rec.offset
                 view, pos, end = memoryview(inner), 0, len(inner)
                 while pos + 9 <= end:
                     opcode, length = struct.unpack_from("<BQ", view, pos)
@@ -320,6 +334,9 @@ class Container:
                     if parsed is not None:
                         yield parsed
                     pos += 9 + length
+                else:
+                    self.chunks_whole.add(rec.offset)
+                self.chunk_reading = None
 
     def _bad_chunk(self, rec: Record, exc: Exception) -> None:
         self.chunks_bad += 1

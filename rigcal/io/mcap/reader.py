@@ -37,7 +37,9 @@ otherwise); :func:`~.framesets.iter_frame_sets` yields the grouped sets themselv
 A windowed read of a complete, indexed file leaves unread the chunks logged wholly
 outside the window that hold only images and camera infos the window also has: their
 message index counts them (:meth:`.collect.Pass._leave_unread`). Chunks with
-transforms are always read. What only a chunk left unread would have told (an
+transforms are read, unless an earlier read of the file (a replay's earlier window,
+sharing a ``cache``) went through them: then their transforms and infos are fed
+from it. What only a chunk left unread would have told (an
 undecodable message, a failed CRC) is not warned about.
 
 Bad input: one :class:`~rigcal.errors.InputError` line naming the file (and the
@@ -65,7 +67,7 @@ from ...pooling import pool_confidence, pool_median
 from ...rig import Dataset, DepthObservation, Rig, Sensor
 from .cameras import camera_intrinsics, camera_names, choose_depth_topics, unused_depth
 from .checks import check_usable, with_health
-from .collect import Decimator, Pass
+from .collect import ChunkCache, Decimator, Pass
 from .container import open_mcap
 from .framesets import sync_report
 from .text import natural_key, seconds_text
@@ -83,11 +85,15 @@ def read_mcap(
     reference: str | None = None,
     max_frames: int = 30,
     require_tf: bool = True,
+    cache: ChunkCache | None = None,
 ) -> Dataset:
     """Read a ROS 2 or Foxglove MCAP depth recording into a :class:`Dataset` (see the module doc).
 
     ``max_frames`` bounds the frames pooled per camera (spread evenly over the
-    window). ``require_tf=False`` turns a camera that tf cannot place into a warning
+    window). ``cache`` (a :class:`.collect.ChunkCache`, the same for every read
+    of one file) lets later windows leave unread the chunks outside them that an
+    earlier read went through, transforms and camera infos included.
+    ``require_tf=False`` turns a camera that tf cannot place into a warning
     (identity pose, ``has_initial_pose`` False: the caller must supply ``--init``).
     The dataset carries ``warnings`` (list of str) and ``meta["mcap"]`` (frame_ids,
     topics, window and sync figures).
@@ -98,7 +104,7 @@ def read_mcap(
     world_frame = world_frame.lstrip("/")
     with open_mcap(path) as box:
         window = make_window(start, end, box.start_ns, path)
-        p = Pass(box, window, "all", max_frames).run()
+        p = Pass(box, window, "all", max_frames, cache=cache).run()
         check_usable(box, p)
         warnings = box.health_notes()
         chosen = choose_depth_topics(p)
