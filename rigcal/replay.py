@@ -119,7 +119,7 @@ def replay_validate(
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors = [], [], {}, []
-    cache = ChunkCache()  # what one window read of the others' chunks, transforms and camera infos
+    cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read
     for i, (start, end) in enumerate(spans):
         if progress:
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")

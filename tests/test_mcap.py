@@ -338,9 +338,15 @@ def test_a_replay_s_later_windows_take_the_transforms_of_chunks_an_earlier_one_r
     cache, datasets = ChunkCache(), [read_mcap(path, start=a, end=b, cache=cache) for a, b in windows]
     without = [_window_read_counts(path, a, b) for a, b in windows]
     assert sum(n for _, n, _ in with_cache[1:]) > sum(n for _, n, _ in without[1:])
+    monkeypatch.setattr(ChunkCache, "LIMIT", 3)  # a full cache keeps what it has; the rest is read again
+    small = ChunkCache()
+    bounded = [read_mcap(path, start=a, end=b, cache=small) for a, b in windows]
+    assert 0 < small.held <= 3
     monkeypatch.setattr(Container, "indexed", property(lambda self: False))
-    for dataset, (a, b) in zip(datasets, windows):
-        _same_dataset(dataset, read_mcap(path, start=a, end=b))
+    for dataset, other, (a, b) in zip(datasets, bounded, windows):
+        full = read_mcap(path, start=a, end=b)
+        _same_dataset(dataset, full)
+        _same_dataset(other, full)
 
 
 def test_an_index_that_leaves_out_a_channel_is_not_trusted(scene6, tmp_path):

@@ -7,6 +7,7 @@ time window are kept per (frame_id, topic) by a :class:`Decimator`, at most
 
 from __future__ import annotations
 
+import os
 from collections import defaultdict
 
 import numpy as np
@@ -45,22 +46,34 @@ class Decimator:
         return halved
 
 
+CACHED_KINDS = ("tf", "info")  # what a ChunkCache keeps of a chunk: small, and needed from outside the window
+
+
 class ChunkCache:
     """The camera infos and transforms of the chunks one windowed read went through, for the next reads of
     the same file (a replay's windows): a chunk outside a later window is then left unread even where it
     holds them, and its cached ones are fed in its place, so every window sees what a full read would."""
 
-    def __init__(self) -> None:
-        self.file: tuple[str, int] | None = None  # (path, size) of the file the cache is of
-        self.whole: set[int] = set()  # chunks read to their end without damage
-        self.messages: dict[int, list] = defaultdict(list)  # chunk offset -> its (schema, channel, message) infos and tf
+    LIMIT = 100_000  # messages kept (about 60 MB); chunks beyond it are read again, as without a cache
 
-    def of(self, box: Container) -> "ChunkCache":
-        """The cache, emptied first if it was of another file."""
-        key = (str(box.path), box.layout.size)
+    def __init__(self) -> None:
+        self.file: tuple | None = None  # what identifies the file the cache is of
+        self.messages: dict[int, list] = {}  # offset of a chunk read whole -> its infos and tf, (schema, channel, message)
+        self.held = 0  # messages in ``messages``
+
+    def for_file(self, box: Container) -> "ChunkCache":
+        """This cache for ``box``'s file: emptied first if it was of another file, or of this one before it changed."""
+        st = os.fstat(box.f.fileno())
+        key = (str(box.path), st.st_ino, st.st_size, st.st_mtime_ns)
         if self.file != key:
-            self.file, self.whole, self.messages = key, set(), defaultdict(list)
+            self.file, self.messages, self.held = key, {}, 0
         return self
+
+    def keep(self, offset: int, messages: list) -> None:
+        """Keep a chunk read whole, with its infos and tf, while the cache has room."""
+        if offset not in self.messages and self.held + len(messages) <= self.LIMIT:
+            self.messages[offset] = messages
+            self.held += len(messages)
 
 
 class Pass:
@@ -74,7 +87,8 @@ class Pass:
     def __init__(self, box: Container, window: Window, pixels: str = "all", max_frames: int = 30, want=None, skip: bool = True,
                  cache: ChunkCache | None = None) -> None:
         self.box, self.window, self.pixels, self.skip = box, window, pixels, skip
-        self.cache = cache.of(box) if cache is not None else None
+        self.cache = cache.for_file(box) if cache is not None and box.indexed else None  # else it is never used
+        self.recorded: dict[int, list] = defaultdict(list)  # this pass's infos and tf per chunk, for the cache
         self.max_frames = max_frames
         self.want = want  # iter_frame_sets: callback(topic, image) for the second pass
         self.decoders = Decoders()
@@ -120,9 +134,10 @@ class Pass:
         return self._remember()
 
     def _remember(self) -> "Pass":
-        """Keep in the cache which chunks this pass read whole (their infos and tf are in it now)."""
+        """Keep in the cache the infos and tf of the chunks this pass read whole and the cache did not have."""
         if self.cache is not None:
-            self.cache.whole |= self.box.chunks_whole
+            for offset in sorted(self.box.chunks_whole):
+                self.cache.keep(offset, self.recorded.get(offset, []))
         return self
 
     def _window_has_infos(self) -> bool:
@@ -157,7 +172,7 @@ class Pass:
         index = self.box.chunk_messages(chunk)
         if not index or any(self.window.contains_any(times) for times in index.values()):
             return None
-        cached = self.cache is not None and chunk.offset in self.cache.whole
+        cached = self.cache is not None and chunk.offset in self.cache.messages
         for channel_id in index:
             t = self.by_channel.get(channel_id)
             if t is None:
@@ -168,13 +183,13 @@ class Pass:
                 return None
         for channel_id, times in index.items():
             t = self.by_channel[channel_id]
-            if cached and t.kind in ("tf", "info"):
+            if cached and t.kind in CACHED_KINDS:
                 continue  # fed from the cache
             t.count += len(times)
             self.infos_unread |= t.kind == "info"
             if len(times):
                 self._outside(t, int(times.min()), int(times.max()), len(times))
-        return Stand(self.cache.messages.get(chunk.offset, ()) if cached else ())
+        return Stand(self.cache.messages[chunk.offset] if cached else ())
 
     def _outside(self, t: Topic, first: int, last: int, n: int) -> None:
         """Count ``n`` messages of ``t`` logged from ``first`` to ``last`` outside the window (depth and confidence)."""
@@ -215,8 +230,8 @@ class Pass:
             t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
             t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)
         at = self.box.chunk_reading
-        if self.cache is not None and t.kind in ("tf", "info") and at is not None and at not in self.cache.whole:
-            self.cache.messages[at].append((schema, channel, msg))
+        if self.cache is not None and t.kind in CACHED_KINDS and at is not None and at not in self.cache.messages:
+            self.recorded[at].append((schema, channel, msg))
         try:
             decoded = t.decode(msg.data)
             item = t.convert(decoded)

@@ -39,8 +39,8 @@ outside the window that hold only images and camera infos the window also has: t
 message index counts them (:meth:`.collect.Pass._leave_unread`). Chunks with
 transforms are read, unless an earlier read of the file (a replay's earlier window,
 sharing a ``cache``) went through them: then their transforms and infos are fed
-from it. What only a chunk left unread would have told (an
-undecodable message, a failed CRC) is not warned about.
+from it. What only a chunk left unread that no earlier window
+read would have told (an undecodable camera info, a failed CRC) is not warned about.
 
 Bad input: one :class:`~rigcal.errors.InputError` line naming the file (and the
 camera, topic or field), or, when the rest is usable, a warning. Warnings are
