@@ -14,6 +14,7 @@ import struct
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +77,8 @@ class Container:
         self.profile = self.header.profile
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
-        self.chunks_total = sum(r.opcode == Opcode.CHUNK for r in recs if not self._after_data(r))
+        self.chunks = [r for r in recs if r.opcode == Opcode.CHUNK and not self._after_data(r)]  # of the data section
+        self.chunks_total = len(self.chunks)
         self.chunks_read = 0
         self.chunks_bad = 0
         self.chunks_skipped = 0  # left unread by a caller's ``skip`` (see :meth:`messages`)
@@ -187,7 +189,7 @@ class Container:
 
     # -- the index ----------------------------------------------------------------------
 
-    @property
+    @cached_property
     def indexed(self) -> bool:
         """Whether a chunk's message index may stand in for reading it: a complete, undamaged file whose
         summary defines every channel and its schema (none is defined only inside a chunk left unread), and
@@ -198,12 +200,11 @@ class Container:
             return False
         if any(c.schema_id and c.schema_id not in self.schemas for c in self.channels.values()):
             return False
-        chunks = [r for r in self.layout.records if r.opcode == Opcode.CHUNK and not self._after_data(r)]
-        indexed = [self.chunk_messages(r) for r in chunks]
+        indexed = [self.chunk_messages(r) for r in self.chunks]
         if any(c not in self.channels for index in indexed for c in index):
             return False
         listed = self._summary_chunk_channels()
-        if any(listed.get(r.offset - 9, set(index)) != set(index) for r, index in zip(chunks, indexed)):
+        if any(listed.get(r.offset - 9, set(index)) != set(index) for r, index in zip(self.chunks, indexed)):
             return False  # a chunk's message indexes and the summary's chunk index disagree on its channels
         st = self.statistics
         return st is None or st.message_count == sum(len(t) for index in indexed for t in index.values())
@@ -244,11 +245,7 @@ class Container:
 
     def channels_between(self, window) -> set[int]:
         """The channel ids with an indexed message logged in the :class:`.window.Window` ``window``."""
-        return {
-            channel
-            for rec in self.layout.records if rec.opcode == Opcode.CHUNK
-            for channel, times in self.chunk_messages(rec).items() if window.contains_any(times)
-        }
+        return {channel for rec in self.chunks for channel, times in self.chunk_messages(rec).items() if window.contains_any(times)}
 
     def counters(self) -> tuple:
         """What reading changes of the container, for :meth:`restore`."""
