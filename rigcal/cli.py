@@ -6,6 +6,7 @@ status 2; "no calibration possible" is exit status 3; never a traceback.
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 from enum import Enum
@@ -143,7 +144,7 @@ def refine(
 ) -> None:
     """Refine a rig's extrinsics and write calibration.json, rig_config.json and report.html."""
     from .io.calibration import read_calibration
-    from .pipeline import load_config, refine as run_refine, write_outputs
+    from .pipeline import OUTPUT_FILES, load_config, refine as run_refine, write_outputs
 
     cfg = load_config(config)
     flags = {
@@ -157,10 +158,13 @@ def refine(
         if value is not None:
             _set(cfg, *STAGE_FLAGS[flag], value)
     truth_cal = read_calibration(truth) if truth else None
-    if output.exists() and not output.is_dir():
-        raise InputError("exists and is not a directory", file=output, field="--output")
+    _check_dir_path(output, "--output")
     if export_mcap is not None:
         _check_file_path(export_mcap, "--export-mcap")
+    _refuse_overwriting_inputs(
+        [(output / name, "--output") for name in OUTPUT_FILES.values()] + ([(export_mcap, "--export-mcap")] if export_mcap else []),
+        [(input, "INPUT"), (init, "--init"), (truth, "--truth"), (config, "--config")],
+    )
     if colmap_model is not None:
         from .io.colmap import read_colmap_model
 
@@ -171,9 +175,7 @@ def refine(
         read_options=read_options,
     )
     truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None  # before anything is written
-    written = write_outputs(result, output, colmap_model=colmap_model)
-    if export_mcap is not None:
-        written["mcap"] = _export_mcap(export_mcap, result, world_frame)
+    written = write_outputs(result, output, colmap_model=colmap_model, export_mcap=export_mcap, world_frame=world_frame)
     _print_result(result, written)
     for flag, value in flags.items():
         if value is not None and STAGE_FLAGS[flag][0] not in result.stages:
@@ -194,6 +196,26 @@ def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) ->
     return {"world_frame": world_frame, "start": start, "end": end, "require_tf": not have_init}
 
 
+def _check_dir_path(path: Path, option: str) -> None:
+    """A directory can be made (or is) at ``path``: told before the work, not after it."""
+    if path.exists() and not path.is_dir():
+        raise InputError("exists and is not a directory", file=path, field=option)
+    folder = next((p for p in path.parents if p.exists()), None)
+    if folder is not None and not folder.is_dir():
+        raise InputError(f"cannot be made: '{folder}' is not a directory", file=path, field=option)
+    writable = path if path.exists() else folder
+    if writable is not None and not os.access(writable, os.W_OK | os.X_OK):
+        raise InputError(f"cannot be written: no permission to write in '{writable}'", file=path, field=option)
+
+
+def _refuse_overwriting_inputs(outputs: list[tuple[Path, str]], inputs: list[tuple[Path | None, str]]) -> None:
+    """Inputs are never modified: no output may be written over one of them."""
+    for target, option in outputs:
+        for source, what in inputs:
+            if source is not None and source.exists() and target.exists() and target.samefile(source):
+                raise InputError(f"would overwrite the {what} file; write the outputs elsewhere", file=target, field=option)
+
+
 def _check_file_path(path: Path, option: str) -> None:
     """A file can be written at ``path``: it is not a directory and no folder above it is a file."""
     if path.is_dir():
@@ -201,15 +223,6 @@ def _check_file_path(path: Path, option: str) -> None:
     folder = next((p for p in path.parents if p.exists()), None)
     if folder is not None and not folder.is_dir():
         raise InputError(f"cannot be written: '{folder}' is not a directory", file=path, field=option)
-
-
-def _export_mcap(path: Path, result, world_frame: str) -> Path:
-    from .io.mcap import export_mcap
-
-    band = {name: result.band_points(name, max_points=2000) for name in result.rig.names}
-    frame_ids = result.dataset.meta.get("mcap", {}).get("frame_ids")
-    export_mcap(path, result.rig, band_points=band, world_frame=world_frame, frame_ids=frame_ids)
-    return path
 
 
 def _truth_rig(result, truth_cal):
@@ -245,9 +258,14 @@ def validate(
     from .io import read_dataset
     from .io.calibration import read_calibration
     from .io.signature import is_mcap
+    from .replay import REPLAY_FILES
     from .validate import validate as run_validate, write_validation
 
     cal = read_calibration(calibration)
+    if output is not None:
+        _check_dir_path(output, "--output")
+        _refuse_overwriting_inputs([(output / name, "--output") for name in REPLAY_FILES.values()],
+                                   [(input, "INPUT"), (calibration, "--calibration")])
     if is_mcap(input):
         _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet)
         return
@@ -262,7 +280,7 @@ def validate(
                       str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
     if output is not None:
-        out.print(f"validation: {write_validation(Path(output) / 'validation.json', result)}")
+        out.print(f"validation: {write_validation(Path(output) / REPLAY_FILES['validation'], result)}")
     for message in result.warnings:
         out.print(f"[yellow]warning[/yellow]: {message}")
     if result.holds:
@@ -405,6 +423,14 @@ def synth(
     if scene == "noise-free" and noise not in (None, Noise.none):
         raise InputError(f"the noise-free scene has no noise; for '{noise.value}' noise use --scene furnished", field="--noise")
     noise = noise or (Noise.none if scene == "noise-free" else Noise.realistic)
+    _check_dir_path(output, "OUTPUT")
+    if format == OutputFormat.mcap:
+        if dialect not in ("ros2", "foxglove"):
+            raise InputError(f"unknown dialect '{dialect}' (ros2 or foxglove)", field="--dialect")
+        if not 0.0 <= knock_at <= 1.0:
+            raise InputError(f"must be a fraction of the recording in [0, 1], got {knock_at}", field="--knock-at")
+    elif knock_camera:
+        raise InputError("--knock-camera needs --format mcap (a knock happens during a recording)", field="--knock-camera")
     try:
         cfg = SynthConfig(
             scene=scene,
@@ -424,8 +450,6 @@ def synth(
         if format == OutputFormat.mcap:
             paths = _write_scene_mcap(generated, output, dialect, knock_camera, knock_at, knock_yaw, knock_translation)
         else:
-            if knock_camera:
-                raise InputError("--knock-camera needs --format mcap (a knock happens during a recording)", field="--knock-camera")
             paths = write_scene(generated, output)
     for kind, path in paths.items():
         out.print(f"{kind:>6}: {path}")

@@ -22,9 +22,10 @@ from pydantic import ValidationError
 from . import __version__, poses
 from .errors import InputError
 from .io import reader_for
-from .io.calibration import Calibration, read_calibration, write_calibration
-from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, write_rig_config
-from .rig import Dataset, Rig
+from .io.atomic import write_texts
+from .io.calibration import Calibration, calibration_text, read_calibration
+from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, rig_config_text
+from .rig import Dataset, Rig, check_dataset
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
 from .unproject import UnprojectConfig, unproject
 
@@ -86,6 +87,12 @@ def load_config(path: str | Path | None) -> dict[str, dict]:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError("no such file", file=path) from None
+    except IsADirectoryError:
+        raise InputError("is a directory, expected a JSON file", file=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text (UTF-8) file", file=path) from None
+    except OSError as exc:
+        raise InputError(f"cannot be read ({exc.strerror or exc})", file=path) from None
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc})", file=path) from None
     if not isinstance(doc, dict) or not all(isinstance(v, dict) for v in doc.values()):
@@ -163,13 +170,17 @@ def refine(
     stages = available_stages()
     try:
         chain = stage_chain(stage, stages)
-    except KeyError as exc:
+    except (KeyError, ValueError) as exc:  # unknown, or requirements in a cycle
         raise InputError(str(exc.args[0]), field="--stage") from None
     configs = stage_configs(chain, stages, config or {}, config_source)
 
     ctx = StageContext(dataset, start, progress)
     for message in dataset.warnings:
         ctx.warn("input", message)
+    # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
+    if init is not None and (own := [n for n in start.names if n not in init.world_from_sensor]):
+        ctx.warn("input", f"{init.source or 'the initial calibration'} has no pose for camera(s) {', '.join(own)}: they start "
+                 "from the input's own poses, which must be in the same world frame as the others'", *own)
     reports = []
     for name in chain:
         ctx.progress(f"stage {name}: {stages[name].summary}")
@@ -195,6 +206,7 @@ def refine(
 def _read(data: Dataset | str | Path, options: dict[str, Any]) -> tuple[Dataset, float]:
     """The dataset, and the seconds it took to read (the reader's import is not counted)."""
     if isinstance(data, Dataset):
+        check_dataset(data)  # built in memory: nothing has checked it yet
         return data, 0.0
     read = reader_for(data)
     began = time.perf_counter()
@@ -202,18 +214,40 @@ def _read(data: Dataset | str | Path, options: dict[str, Any]) -> tuple[Dataset,
     return dataset, time.perf_counter() - began
 
 
-def write_outputs(result: RefineResult, outdir: str | Path, colmap_model: str | Path | ColmapModel | None = None) -> dict[str, Path]:
-    """Write calibration.json, rig_config.json, report.html (and update a COLMAP model)."""
-    from .report import write_report
+OUTPUT_FILES = {"calibration": "calibration.json", "rig_config": "rig_config.json", "report": "report.html"}  # in the output directory
+
+
+def write_outputs(
+    result: RefineResult,
+    outdir: str | Path,
+    colmap_model: str | Path | ColmapModel | None = None,
+    export_mcap: str | Path | None = None,
+    world_frame: str = "map",
+) -> dict[str, Path]:
+    """Write calibration.json, rig_config.json and report.html as one set (and export the rig as MCAP, and
+    update a COLMAP model in place, last: a user's model is changed only once everything else is written)."""
+    from .report import render_report
 
     colmap = plan_colmap_update(colmap_model, result.rig) if colmap_model is not None else None  # its errors first
     outdir = Path(outdir)
-    outdir.mkdir(parents=True, exist_ok=True)
-    written = {
-        "calibration": write_calibration(outdir / "calibration.json", result),
-        "rig_config": write_rig_config(outdir / "rig_config.json", result.rig),
-        "report": write_report(outdir / "report.html", result),
+    texts = {
+        "calibration": calibration_text(result),
+        "rig_config": rig_config_text(result.rig),
+        "report": render_report(result),
     }
+    paths = write_texts({outdir / OUTPUT_FILES[kind]: text for kind, text in texts.items()})
+    written = dict(zip(texts, paths))
+    if export_mcap is not None:
+        written["mcap"] = _export_mcap(Path(export_mcap), result, world_frame)
     if colmap is not None:
         written["colmap_backup"] = Path(apply_colmap_update(colmap)["backup"])
     return written
+
+
+def _export_mcap(path: Path, result: RefineResult, world_frame: str) -> Path:
+    """The refined rig as ``/tf_static`` and its band cloud, in the recording's own frame names where it had them."""
+    from .io.mcap import export_mcap
+
+    band = {name: result.band_points(name, max_points=2000) for name in result.rig.names}
+    frame_ids = result.dataset.meta.get("mcap", {}).get("frame_ids")
+    return export_mcap(path, result.rig, band_points=band, world_frame=world_frame, frame_ids=frame_ids)  # atomically

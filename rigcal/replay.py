@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .errors import InputError
 from .io.atomic import write_text
@@ -42,9 +42,27 @@ class Replay:
         return validation_document(self.moved, self.unchecked, self.warnings, windows=self.windows)
 
 
-def _moved_since_first(first: dict[str, tuple[np.ndarray, float, np.ndarray]], now, tol: Tolerances, reference: str) -> dict[str, np.ndarray]:
-    """Per camera checked in ``now``, whether it moved since the first window that checked it
-    (``first``: camera -> (world_from_camera, start_s, its σ per axis)), and its change ``[rx, ry, rz (°), tx, ty, tz (mm)]``.
+class FirstSeen(NamedTuple):
+    """A camera in the first window that checked it."""
+
+    pose: np.ndarray  # world_from_camera where that window's data put it
+    start_s: float
+    sigma: np.ndarray  # its reported σ per axis [rx, ry, rz (°), tx, ty, tz (mm)]
+    unobserved: frozenset[str] = frozenset()  # world axes no accepted edge tied to the reference there
+
+
+class Change(NamedTuple):
+    moved: bool
+    change: np.ndarray  # [rx, ry, rz (°), tx, ty, tz (mm)] since the first window
+    why: str | None = None  # why it moved, where the change itself does not say (the reference)
+
+
+def _first_seen(check, name: str, start_s: float) -> FirstSeen:
+    return FirstSeen(check.refined[name], start_s, _sigma(check, name), _unobserved(check, name))
+
+
+def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, reference: str) -> dict[str, Change]:
+    """Per camera checked in ``now``, whether it moved since the first window that checked it, and its change.
 
     The change is the turn ``R_now · R_firstᵀ`` (world axes) and the camera
     centre's displacement, axis by axis, as ``correction`` measures a camera's
@@ -56,36 +74,71 @@ def _moved_since_first(first: dict[str, tuple[np.ndarray, float, np.ndarray]], n
     camera has moved when an axis changed by more than the tolerance plus four
     times the median change of the other cameras on that axis plus
     ``change_sigma_share`` of its own σ there (the larger of the two windows').
-    If the other cameras all turned together, it was the reference that moved.
     On the bench's 18 replays (bench/validation.py) the clean cameras' changes
     reach at most 0.6 of that limit and the knocked ones at least 1.7 times it;
     without the σ term a far-side corridor camera's unseen x wandered 25 mm
     against a limit of 23 (σ 57 mm) and was reported as moved.
+
+    The reference cannot move by construction (every pose is relative to it); it
+    moved when the other cameras all turned the same way, by :func:`_common_turn`.
     """
-    change, sigma = {}, {}
+    change, sigma, blind = {}, {}, {}
     for name, after in now.refined.items():
         if name in first and name not in now.unchecked:
-            before, _, sigma_before = first[name]
-            turn = after[:3, :3] @ before[:3, :3].T
-            change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
-            sigma[name] = np.maximum(sigma_before, _sigma(now, name))
+            seen = first[name]
+            turn = after[:3, :3] @ seen.pose[:3, :3].T
+            change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - seen.pose[:3, 3])])
+            sigma[name] = np.maximum(seen.sigma, _sigma(now, name))
+            blind[name] = seen.unobserved | _unobserved(now, name)
     floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
     moved = {}
     for name, c in change.items():
         others = np.abs([change[m] for m in change if m != name])
         limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
-        moved[name] = bool(np.any(np.abs(c) > limit))
-    non_ref = np.abs([change[m][:3] for m in change if m != reference])
-    if reference in change and len(non_ref) >= 2 and np.any(np.median(non_ref, axis=0) > floor[:3]):
-        # Everybody else turned the same way: the reference did. (Rotation only: a weakly seen
-        # translation, e.g. along a corridor, drifts for a whole chain of cameras at once.)
-        moved[reference] = True
-    return {n: (moved[n], change[n]) for n in change}
+        moved[name] = Change(bool(np.any(np.abs(c) > limit)), c)
+    if reference in change:
+        others = {m: c for m, c in change.items() if m != reference}
+        why = _common_turn(others, {m: floor + tol.change_sigma_share * sigma[m] for m in others}, blind, first[reference].start_s)
+        if why:
+            moved[reference] = Change(True, change[reference], why)
+    return moved
+
+
+ROTATION_AXES = ("rx", "ry", "rz")
+
+
+def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]], since_s: float) -> str | None:
+    """Did the cameras (all but the reference) turn together? Then the reference did, the other way.
+
+    Rotation only: a weakly seen translation, e.g. along a corridor, drifts for a
+    whole chain of cameras at once. Per axis, only the cameras an accepted edge
+    ties to the reference on it count (a group of cameras the edges join to each
+    other but not to the reference turns as one where the data lets it: on a
+    320×180 replay three such cameras turned by 0.9-1.5° of yaw between windows,
+    σ 1.2-1.6°, and the reference was called moved), and all of them but one must
+    have turned the same way beyond their own change limit (the tolerance plus
+    ``change_sigma_share`` of their σ), so that neither one knocked camera of
+    three nor random wander of the rest is taken for a common turn.
+    """
+    for k, axis in enumerate(ROTATION_AXES):
+        seen = [m for m in change if axis not in blind.get(m, frozenset())]
+        if len(seen) < 2:
+            continue
+        common = float(np.median([change[m][k] for m in seen]))
+        beyond = [m for m in seen if np.sign(change[m][k]) == np.sign(common) and abs(change[m][k]) > limit[m][k]]
+        if len(beyond) >= max(2, len(seen) - 1):
+            return f"the other cameras all turned by about {common:+.2f}° about {axis} since {since_s:.1f} s: the reference moved"
+    return None
 
 
 def _sigma(check, name: str) -> np.ndarray:
     """A camera's reported σ per axis in one window's check (zeros where none was estimated)."""
     return np.asarray(check.cameras[name].get("sigma_axes") or np.zeros(6), dtype=float)
+
+
+def _unobserved(check, name: str) -> frozenset[str]:
+    """The world axes of a camera no accepted edge tied to the reference in one window's check."""
+    return frozenset(check.cameras[name].get("unobserved") or ())
 
 
 def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:
@@ -115,6 +168,10 @@ def replay_validate(
     error is raised.
     """
     tol = tolerances or Tolerances()
+    if windows < 1:
+        raise InputError(f"must be at least 1, got {windows}", file=path, field="--windows")
+    if window_s is not None and not window_s > 0:
+        raise InputError(f"must be a positive number of seconds, got {window_s}", file=path, field="--window-s")
     duration = recording_seconds(path)
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
@@ -125,7 +182,7 @@ def replay_validate(
             progress(f"window {i + 1}/{len(spans)}: {start:.2f}–{end:.2f} s")
         try:
             dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False, cache=cache)
-            v = validate(dataset, calibration, tol, stage=stage)
+            v = validate(dataset, calibration, tol, stage=stage, snapshot=False)  # judged on its change between windows
         except InputError as exc:
             errors.append(exc)
             warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {exc}")
@@ -134,16 +191,16 @@ def replay_validate(
             if w not in warnings:
                 warnings.append(w)
         for name in v.refined:
-            if name not in v.unchecked:
-                first.setdefault(name, (v.refined[name], start, _sigma(v, name)))
-        for name, (moved_now, change) in _moved_since_first(first, v, tol, calibration.reference).items():
+            if name not in v.unchecked and name not in first:
+                first[name] = _first_seen(v, name, start)
+        for name, (moved_now, change, why) in _moved_since_first(first, v, tol, calibration.reference).items():
             entry = v.cameras[name]
             entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)
             entry["change_translation_mm"] = round(float(np.linalg.norm(change[3:])), 2)
             if moved_now:
                 entry["holds"] = False
                 entry["why"] = entry["why"] + [
-                    f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {first[name][1]:.1f} s"
+                    why or f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {first[name].start_s:.1f} s"
                 ]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
     if not results:
@@ -218,9 +275,12 @@ def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
     return "".join(parts)
 
 
+REPLAY_FILES = {"validation": "validation.json", "plot": "validation.svg"}  # in the output directory (a snapshot: the first)
+
+
 def write_replay(outdir: str | Path, replay: Replay) -> dict[str, Path]:
     outdir = Path(outdir)
     return {
-        "validation": write_text(outdir / "validation.json", json.dumps(replay.to_json(), indent=2) + "\n"),
-        "plot": write_text(outdir / "validation.svg", replay_svg(replay)),
+        "validation": write_text(outdir / REPLAY_FILES["validation"], json.dumps(replay.to_json(), indent=2) + "\n"),
+        "plot": write_text(outdir / REPLAY_FILES["plot"], replay_svg(replay)),
     }

@@ -186,7 +186,9 @@ def histogram_svg(before: np.ndarray, after: np.ndarray, title: str, width: int 
 
 def residual_histograms(result, max_pairs: int = 12) -> str:
     """Per registered pair, the point-to-plane residuals at the initial and the refined poses."""
-    edges = [e for e in result.reports[-1].edges if "source" in e and "target" in e][:max_pairs]
+    # The last stage that registered pairs (a plugin stage after icp may register none).
+    registered = [[e for e in r.edges if "source" in e and "target" in e] for r in result.reports]
+    edges = next((found for found in reversed(registered) if found), [])[:max_pairs]
     names = {n for e in edges for n in (e["source"], e["target"])}
     targets = {e["target"] for e in edges}  # pair_distances reads the normals of the target only
     initial = {n: _band_cloud(result, result.initial_rig, n, normals=n in targets) for n in names}
@@ -211,11 +213,20 @@ def _calibrated(result) -> str:
             "initial calibration's: the icp stage aligns them.")
 
 
+def _what_became_of(result, name: str) -> str:
+    """A camera a stage could not calibrate: its flags, and whether an earlier stage moved it (the ground stage levels
+    a camera the icp stage then cannot tie to the others)."""
+    rotation_deg, translation_mm = result.correction(name)
+    flags = ", ".join(result.flags.get(name, []))
+    moved = "left unchanged" if rotation_deg == 0 and translation_mm == 0 else f"moved by {rotation_deg:.2f}° / {translation_mm:.1f} mm"
+    return f"{name} ({flags + ', ' if flags else ''}{moved})"
+
+
 def render_report(result) -> str:
     failed = sorted({n for r in result.reports for n in r.failed})
     partial = sorted(n for n, flags in result.flags.items() if flags and n not in failed)
     verdict = (
-        f"<p class='bad'>{len(failed)} camera(s) could not be calibrated and were left unchanged: {_e(', '.join(failed))}</p>"
+        f"<p class='bad'>{len(failed)} camera(s) could not be calibrated: {_e('; '.join(_what_became_of(result, n) for n in failed))}</p>"
         if failed
         else ("<p class='ok'>" + _calibrated(result) + "</p>" if not partial else "")
     )

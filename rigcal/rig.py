@@ -116,3 +116,36 @@ class Dataset:
     has_initial_pose: dict[str, bool] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)  # what the reader salvaged or skipped, in plain words
     meta: dict = field(default_factory=dict)  # reader-specific facts (e.g. MCAP topics, frame ids, time window)
+
+
+def no_depth_warning(camera: str, where: str) -> str:
+    """A reader's note for a camera with no valid depth (lens cap on, unplugged): reported, not fatal, so that
+    the other cameras are still calibrated."""
+    return f"camera '{camera}': {where} has no valid depth (all zero, NaN or infinite); it cannot be calibrated and is left as it was"
+
+
+def check_dataset(dataset: "Dataset") -> None:
+    """What the readers guarantee, for a :class:`Dataset` built in memory: every camera has an observation whose
+    depth is a 2-D float image of its intrinsics' size and a rigid, finite 4×4 ``world_from_camera``. Raises
+    :class:`~rigcal.errors.InputError` naming the camera and the field."""
+    from . import poses
+    from .errors import InputError
+
+    def fail(camera: str, what: str, message: str):
+        return InputError(message, file=dataset.source, camera=camera, field=what)
+
+    rig = dataset.rig
+    for name, sensor in rig.sensors.items():
+        if name not in dataset.observations:
+            raise fail(name, "observations", "no depth observation for this camera")
+        depth = np.asarray(dataset.observations[name].depth)
+        size = (sensor.intrinsics.height, sensor.intrinsics.width)
+        if depth.ndim != 2 or depth.shape != size:
+            raise fail(name, "depth", f"expected a {size[0]}×{size[1]} image (height × width, as its intrinsics), found shape {depth.shape}")
+        if depth.dtype.kind != "f":
+            raise fail(name, "depth", f"expected float metres with NaN for no data, found dtype {depth.dtype}")
+        pose = rig.world_from_camera.get(name)
+        if pose is None:
+            raise fail(name, "world_from_camera", "missing")
+        if not isinstance(pose, np.ndarray) or not poses.is_rigid(pose, tol=1e-4):
+            raise fail(name, "world_from_camera", "expected a finite rigid 4×4 numpy array")

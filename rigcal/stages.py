@@ -109,14 +109,42 @@ def available_stages() -> dict[str, type]:
     rather than taking every other stage down with it.
     """
     stages: dict[str, type] = {}
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
+    source: dict[str, str] = {}
+    # rigcal's own stages first, so that a third party's stage of the same name is the one refused.
+    for ep in sorted(entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.value.split(":")[0].split(".")[0] not in BUILT_IN):
         try:
             cls = ep.load()
         except Exception as exc:  # a third party's import error must not break rigcal
             _BROKEN[ep.name] = f"{ep.value}: {exc.__class__.__name__}: {exc}"
             continue
-        stages[getattr(cls, "name", ep.name)] = cls
+        lacking = stage_defects(cls)
+        name = getattr(cls, "name", ep.name)
+        if lacking:
+            _BROKEN[ep.name] = f"{ep.value}: not a rigcal stage ({lacking})"
+        elif name in stages:
+            _BROKEN[ep.name] = f"{ep.value}: its name '{name}' is taken by {source[name]}"
+        else:
+            stages[name], source[name] = cls, ep.value
     return stages
+
+
+BUILT_IN = ("rigcal_ground", "rigcal_icp")  # the packages of rigcal's own stages
+
+
+def stage_defects(cls) -> str:
+    """What a class lacks of the :class:`Stage` interface ('' if nothing)."""
+    missing = [a for a in ("name", "requires", "summary", "Config") if not hasattr(cls, a)]
+    if not callable(getattr(cls, "run", None)):
+        missing.append("run")
+    if missing:
+        return "no " + ", ".join(missing)
+    if not isinstance(cls.name, str) or not isinstance(cls.summary, str):
+        return "name and summary must be strings"
+    if isinstance(cls.requires, str) or not all(isinstance(r, str) for r in cls.requires):
+        return "requires must be a tuple of stage names"
+    if not (isinstance(cls.Config, type) and issubclass(cls.Config, BaseModel)):
+        return "Config must be a pydantic model"
+    return ""
 
 
 _BROKEN: dict[str, str] = {}

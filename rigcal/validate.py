@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field
 
+from .errors import InputError
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .pipeline import refine
@@ -45,6 +46,12 @@ class Tolerances(BaseModel):
         ge=0,
         description="replay: a change may also reach this share of the camera's reported σ on that axis (the random part "
         "of the σ, which does not cancel between windows as the static bias does)",
+    )
+    resolution: float = Field(
+        2.0,
+        gt=0,
+        description="a snapshot: a camera whose 3σ (the smallest correction called a move) exceeds this many times the "
+        "tolerance is not checked but 'unchecked': the data cannot tell a move of the tolerance's size from its own noise",
     )
 
 
@@ -77,10 +84,25 @@ def validation_document(moved, unchecked, warnings: list[str], **body) -> dict:
             **body, "warnings": warnings}
 
 
-def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None) -> Validation:
-    """Check ``calibration`` against ``dataset``; name the cameras that moved."""
+def validate(
+    dataset: Dataset, calibration: Calibration, tolerances: Tolerances | None = None, stage: str = "icp", progress=None,
+    snapshot: bool = True,
+) -> Validation:
+    """Check ``calibration`` against ``dataset``; name the cameras that moved.
+
+    As a ``snapshot`` (not one window of a replay, which compares its windows
+    with each other), a camera the data pins down too loosely to resolve the
+    tolerance (``Tolerances.resolution``) is unchecked, not "holds": on a
+    320×180 scene a calibration knocked by 58 mm (σ 140 mm) held, while 3σ
+    excused every correction up to 420 mm.
+    """
     tol = tolerances or Tolerances()
     calibration.poses_of(dataset.rig.names, "data")
+    if calibration.reference not in dataset.rig.sensors:
+        raise InputError(
+            f"reference camera '{calibration.reference}' is not in the data (it has {', '.join(dataset.rig.names)})",
+            file=calibration.source, field="reference",
+        )
     result = refine(dataset, stage=stage, init=calibration, reference=calibration.reference, progress=progress)
     ground = next((r for r in result.reports if r.name == "ground"), None)
     icp = next((r for r in result.reports if r.name == "icp"), None)
@@ -100,6 +122,9 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
             entry["sigma_rotation_deg"] = round(max(unc["rotation_deg"]), 4)
             entry["sigma_translation_mm"] = round(max(unc["translation_mm"]), 2)
             entry["sigma_axes"] = [round(float(v), 4) for v in (*unc["rotation_deg"], *unc["translation_mm"])]  # rx ry rz (°) tx ty tz (mm)
+        unobserved = ((icp.cameras.get(name) or {}).get("unobserved") if icp else None) or []
+        if unobserved:
+            entry["unobserved"] = list(unobserved)  # world axes no accepted edge ties to the reference: this check cannot see them
         floor = (ground.cameras.get(name) or {}).get("correction") if ground else None
         if floor:
             entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)
@@ -116,11 +141,12 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
             reasons.append(f"floor off by {entry['floor_height_mm']:.1f} mm")
         entry["holds"] = not reasons
         entry["why"] = reasons
+        coarse = _unresolved(entry, tol) if snapshot and unc and name != calibration.reference else None
         if reasons:
             moved.append(name)
-        elif name in failed:
+        elif name in failed or coarse:
             entry["holds"] = None
-            entry["why"] = [f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
+            entry["why"] = [coarse or f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
             unchecked.append(name)
         cameras[name] = entry
     pairs = [
@@ -129,6 +155,16 @@ def validate(dataset: Dataset, calibration: Calibration, tolerances: Tolerances 
     ]
     warnings = [w.message for w in result.warnings]
     return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+
+
+def _unresolved(entry: dict, tol: Tolerances) -> str | None:
+    """Why the data cannot check the camera to the tolerance (its 3σ beyond ``tol.resolution`` times it); None if it can."""
+    unseen = []
+    if 3 * entry["sigma_rotation_deg"] > tol.resolution * tol.rotation_deg:
+        unseen.append(f"{3 * entry['sigma_rotation_deg']:.2f}°")
+    if 3 * entry["sigma_translation_mm"] > tol.resolution * tol.translation_mm:
+        unseen.append(f"{3 * entry['sigma_translation_mm']:.0f} mm")
+    return f"too loosely pinned down to check: a move up to {' / '.join(unseen)} (3σ) would not show" if unseen else None
 
 
 def write_validation(path: str | Path, validation: Validation) -> Path:

@@ -219,10 +219,20 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
         (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}"], ["--export-mcap", "is a directory"]),
         (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}/afile/x.mcap"], ["x.mcap", "afile", "not a directory"]),
         (["refine", "{path}", "-o", "{dir}/out", "--colmap-model", "{dir}/nosuch"], ["nosuch", "COLMAP model directory not found"]),
+        (["refine", "{path}", "-o", "{dir}/afile/out"], ["afile", "not a directory", "--output"]),
+        (["refine", "{path}", "-o", "{dir}/out", "--config", "{dir}"], ["is a directory", "JSON"]),
+        (["refine", "{path}", "-o", "{dir}/out", "--config", "{dir}/latin1.json"], ["latin1.json", "not a text (UTF-8) file"]),
+        (["validate", "{path}", "--calibration", "{dir}/cal.json", "-o", "{dir}/afile"], ["afile", "not a directory"]),
+        (["synth", "{dir}/afile"], ["afile", "not a directory"]),
+        (["synth", "{dir}/s", "--format", "mcap", "--dialect", "bogus"], ["--dialect", "bogus"]),
+        (["synth", "{dir}/s", "--format", "mcap", "--knock-at", "2"], ["--knock-at", "[0, 1]"]),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(rig_files, tmp_path, capsys, args, expected):
     (tmp_path / "afile").write_text("")
+    (tmp_path / "latin1.json").write_bytes('{"icp": {"é": 1}}'.encode("latin-1"))
+    (tmp_path / "cal.json").write_text('{"format": "rigcal.calibration", "version": 1, "sensors": {"cam0": {"world_from_sensor": '
+                                       '[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}}')
     code, out, err = run([a.format(path=rig_files[0], dir=tmp_path) for a in args], capsys)
     assert code == 2
     lines = [l for l in err.strip().splitlines() if l.strip()]
@@ -253,3 +263,25 @@ def test_a_truth_without_every_camera_is_named(rig_files, tmp_path):
     with pytest.raises(InputError) as info:
         _truth_rig(SimpleNamespace(rig=rig, initial_rig=rig), truth)
     assert "truth.json" in str(info.value) and all(n in str(info.value) for n in rig.names[1:])
+
+
+def test_no_output_is_written_over_an_input(rig_files, tmp_path, capsys):
+    """--export-mcap naming the input, -o the directory of the --init or --calibration file: refused before the work."""
+    import hashlib
+
+    path = rig_files[0]
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    code, out, err = run(["refine", path, "-o", tmp_path / "out", "--export-mcap", path], capsys)
+    assert code == 2 and "would overwrite the INPUT file" in err and "--export-mcap" in err and len(err.strip().splitlines()) == 1
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == digest and not (tmp_path / "out").exists()
+    # An earlier run's outputs as this run's --init, written into the same directory.
+    (tmp_path / "prev").mkdir()
+    init = tmp_path / "prev" / "calibration.json"
+    init.write_text('{"format": "rigcal.calibration", "version": 1, "sensors": {"cam0": {"world_from_sensor": '
+                    '[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}}')
+    before = init.read_text()
+    code, out, err = run(["refine", path, "--init", init, "-o", tmp_path / "prev"], capsys)
+    assert code == 2 and "would overwrite the --init file" in err and init.read_text() == before
+    checked = init.rename(tmp_path / "prev" / "validation.json")
+    code, out, err = run(["validate", path, "--calibration", checked, "-o", tmp_path / "prev"], capsys)
+    assert code == 2 and "would overwrite the --calibration file" in err and checked.read_text() == before

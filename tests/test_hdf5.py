@@ -103,7 +103,6 @@ def _corrupt(path, edit):
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].create_dataset("pooled_depth", data=np.ones((3, 3)))), "cam2", "pooled_depth"),
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].__delitem__("raw_frames")), "cam2", "pooled_depth"),
         (lambda f: f["cameras/cam1/world_from_camera"].__setitem__((0, 0), 3.0), "cam1", "world_from_camera"),
-        (lambda f: f["cameras/cam0/pooled_depth"].__setitem__(Ellipsis, 0.0), "cam0", "pooled_depth"),
     ],
 )
 def test_bad_files_name_file_camera_and_field(rig_files, edit, camera, field):
@@ -130,3 +129,24 @@ def test_reader_never_modifies_the_input(rig_files):
     before = path.read_bytes()
     read_depth_file(path)
     assert path.read_bytes() == before
+
+
+def test_a_camera_with_no_valid_depth_is_a_warning_not_the_end(tmp_path):
+    """A lens cap on one camera: the file is read, the camera is named, and refine calibrates the others and
+    leaves it where the file has it, flagged (before, the whole run stopped with exit 2)."""
+    import rigcal
+    from rigcal.synth import SynthConfig, generate, write_scene
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=2, seed=3))
+    path = write_scene(scene, tmp_path)["depth"]
+    with h5py.File(path, "r+") as f:
+        f["cameras/cam2/pooled_depth"][...] = 0.0
+        f["cameras/cam2/raw_frames/depth_map"][...] = np.nan
+    dataset = read_depth_file(path)
+    assert not dataset.observations["cam2"].valid.any()
+    assert dataset.warnings == ["camera 'cam2': pooled_depth has no valid depth (all zero, NaN or infinite); it cannot be "
+                                "calibrated and is left as it was"]
+    result = rigcal.refine(dataset)
+    np.testing.assert_array_equal(result.rig.world_from_camera["cam2"], dataset.rig.world_from_camera["cam2"])
+    assert "no_floor" in result.flags["cam2"] and any("cam2" in r.failed for r in result.reports)
+    assert result.correction("cam1")[0] > 0  # the others were calibrated

@@ -152,8 +152,26 @@ def _colmap_model(directory: Path, names: list[str], text: bool = False) -> Path
     return directory
 
 
+def test_a_colmap_model_kept_in_both_formats_is_updated_in_both(tmp_path, make_rig):
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    pycolmap.Reconstruction(str(model)).write_text(str(model))
+    update_colmap_model(model, rig)
+    sensor = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, 2)
+    for kind in ("bin", "txt"):
+        only = tmp_path / kind
+        only.mkdir()
+        for p in model.glob(f"*.{kind}"):
+            (only / p.name).write_bytes(p.read_bytes())
+        got = pose_of_rigid3d(pycolmap.Reconstruction(str(only)).rig(1).sensor_from_rig(sensor))
+        np.testing.assert_allclose(got, rig.cam_from_rig(rig.names[1]), atol=1e-6)
+
+
 @pytest.mark.parametrize("text", [False, True])
-def test_colmap_model_write_back_with_backup(tmp_path, make_rig, text):
+def test_colmap_model_write_back_with_backup(tmp_path, make_rig, text, monkeypatch):
+    import rigcal.io.colmap
+
+    monkeypatch.setattr(rigcal.io.colmap.time, "strftime", lambda fmt: "backup-20261217-101500")  # both runs in one second
     rig, _, _ = make_rig(3)
     model = _colmap_model(tmp_path / "sparse", rig.names, text=text)
     originals = {p.name: p.read_bytes() for p in model.iterdir()}
@@ -169,6 +187,11 @@ def test_colmap_model_write_back_with_backup(tmp_path, make_rig, text):
         # cam_from_world = sensor_from_rig · rig_from_world, so images follow the new rig.
         np.testing.assert_allclose(pose_of_rigid3d(rec.image(cid).cam_from_world()), rig.cam_from_rig(name), atol=1e-9)
     assert not any(p.name.startswith(".rigcal-") for p in model.iterdir())
+    # Again within the same second: a second backup, the first one untouched.
+    updated = {p.name: p.read_bytes() for p in model.iterdir() if p.is_file()}
+    again = Path(update_colmap_model(model, rig)["backup"])
+    assert again.name == "backup-20261217-101500-2" and {p.name: p.read_bytes() for p in again.iterdir()} == updated
+    assert {p.name: p.read_bytes() for p in backup.iterdir()} == originals
 
 
 def test_colmap_model_without_matching_images(tmp_path, make_rig):
@@ -195,3 +218,29 @@ def test_a_bad_colmap_model_leaves_no_outputs(tmp_path, capsys, model):
     assert code == 2 and "sparse" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
     assert (sorted(p.name for p in path.iterdir()) if path.exists() else None) == before
+
+
+def test_outputs_are_written_as_one_set(tmp_path):
+    """A failure while writing the set leaves the earlier set whole (no mix of old and new) and no temporary."""
+    from rigcal.io.atomic import write_texts
+
+    names = [tmp_path / n for n in ("a.json", "b.json", "c.html")]
+    write_texts({p: "old" for p in names})
+    with pytest.raises(UnicodeEncodeError):
+        write_texts({names[0]: "new", names[1]: "new", names[2]: "\ud800"})  # the last cannot be written
+    assert [p.read_text() for p in names] == ["old"] * 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.json", "c.html"]
+
+
+def test_a_file_system_error_while_writing_is_one_line(tmp_path, monkeypatch):
+    import os
+
+    from rigcal.io.atomic import write_text
+
+    def full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full)
+    with pytest.raises(InputError, match=r"out\.json.*cannot be written \(No space left on device\)"):
+        write_text(tmp_path / "out.json", "x")
+    assert list(tmp_path.iterdir()) == []

@@ -28,10 +28,15 @@ def report(tmp_path_factory):
 
 def test_residual_histograms_show_the_refinement_helped():
     """At the refined poses the pairs' residuals are smaller than at the initial ones."""
-    from rigcal.report import _band_cloud, pair_distances
+    from rigcal.report import _band_cloud, pair_distances, residual_histograms
+    from rigcal.stages import StageReport
 
     scene = generate(SynthConfig(scene="furnished", width=640, height=360, frames=2, seed=5))
     result = rigcal.refine(Dataset(scene.initial, scene.observations, Path("synthetic.h5")), stage="icp")
+    # A plugin stage after icp that registers no pair: the histograms are still icp's pairs'.
+    result.reports.append(StageReport("after_icp"))
+    figures = residual_histograms(result)
+    assert "<svg" in figures and "No camera pairs were registered" not in figures
     initial = {n: _band_cloud(result, result.initial_rig, n) for n in result.rig.names}
     refined = {n: _band_cloud(result, result.rig, n) for n in result.rig.names}
     before = pair_distances(initial, "cam0", "cam1")
@@ -45,6 +50,7 @@ def test_report_says_what_to_check(report):
     path, result = report
     html = path.read_text()
     assert "cam3" in html and "could not be calibrated" in html
+    assert "cam3 (no_floor, left unchanged)" in html  # what became of it, not a blanket "left unchanged"
     assert "Every camera was calibrated" not in html
     assert "sees no usable floor" in html  # the warning in plain words
     for name in result.rig.names:

@@ -66,11 +66,23 @@ def third_party(tmp_path, monkeypatch):
         class Broken:
             pass
         raise_me = None
+
+        class NotGround(ShiftStage):
+            name = "ground"  # taken by rigcal's own
+
+        class CycleA(ShiftStage):
+            name, requires = "cycle_a", ("cycle_b",)
+
+        class CycleB(ShiftStage):
+            name, requires = "cycle_b", ("cycle_a",)
     '''))
     dist = pkg / "shift_stage-1.0.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: shift-stage\nVersion: 1.0\n")
-    (dist / "entry_points.txt").write_text("[rigcal.stages]\nshift = shift_stage:ShiftStage\nbroken = shift_stage_missing:Nothing\n")
+    (dist / "entry_points.txt").write_text(
+        "[rigcal.stages]\nshift = shift_stage:ShiftStage\nbroken = shift_stage_missing:Nothing\nhollow = shift_stage:Broken\n"
+        "aground = shift_stage:NotGround\ncycle_a = shift_stage:CycleA\ncycle_b = shift_stage:CycleB\n"
+    )
     monkeypatch.syspath_prepend(str(pkg))
     yield
     sys.modules.pop("shift_stage", None)
@@ -97,6 +109,13 @@ def test_bad_stage_config_names_the_field(third_party, make_rig, tmp_path):
     # A section of a stage the run stops before is checked too (a misspelt icp key under --stage ground).
     with pytest.raises(InputError, match=r"icp\.bogus"):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"icp": {"bogus": 1}})
+    # A value of the wrong JSON type is not coerced: true is no band height, "no" no switch, "1" no count.
+    for section, field in (({"band": {"band_height": True}}, "band_height"), ({"coarse": {"enabled": "no"}}, "enabled"),
+                           ({"rounds": "1"}, "rounds")):
+        with pytest.raises(InputError, match=field):
+            rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"icp": section})
+    with pytest.raises(InputError, match=r"ground\.seed"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"ground": {"seed": "7"}})
 
 
 def test_init_file_overrides_poses_and_names_unknown_cameras(third_party, make_rig, tmp_path):
@@ -108,6 +127,38 @@ def test_init_file_overrides_poses_and_names_unknown_cameras(third_party, make_r
     init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "sensors": {"cam1": {"world_from_sensor": pose.tolist()}}}))
     result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init, config={"shift": {"dy": 0.0}})
     np.testing.assert_allclose(result.initial_rig.world_from_camera["cam1"], pose, atol=1e-12)
+    # cam0 keeps the input's own pose: said, since the two sources must share a world frame.
+    assert any("init.json has no pose for camera(s) cam0" in w.message and w.cameras == ("cam0",) for w in result.warnings)
     init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "sensors": {"zed9": {"world_from_sensor": pose.tolist()}}}))
     with pytest.raises(InputError, match="zed9"):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init)
+
+
+def test_a_class_that_is_not_a_stage_is_reported_not_fatal(third_party, make_rig):
+    """A plugin lacking the interface, or taking a built-in stage's name, is listed as broken; the rest still work."""
+    stages, broken = available_stages(), broken_stages()
+    assert "no name, requires, summary, Config, run" in broken["hollow"]
+    assert "'ground' is taken by rigcal_ground:GroundStage" in broken["aground"]
+    assert stages["ground"].__module__.startswith("rigcal_ground") and "shift" in stages
+
+
+def test_stages_requiring_each_other_are_one_line_error(third_party, make_rig):
+    rig, observations, _ = make_rig(2)
+    with pytest.raises(InputError, match="cycle"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="cycle_a")
+
+
+@pytest.mark.parametrize("spoil, field", [
+    (lambda rig, obs: obs["cam1"].__setattr__("depth", obs["cam1"].depth.T.copy()), "depth"),
+    (lambda rig, obs: obs.pop("cam1"), "observations"),
+    (lambda rig, obs: rig.world_from_camera.pop("cam1"), "world_from_camera"),
+    (lambda rig, obs: rig.world_from_camera.__setitem__("cam1", rig.world_from_camera["cam1"].tolist()), "world_from_camera"),
+    (lambda rig, obs: rig.world_from_camera["cam1"].__setitem__((0, 3), np.nan), "world_from_camera"),
+])
+def test_a_dataset_built_in_memory_is_checked_like_a_file(make_rig, spoil, field):
+    """A user's Dataset with one bad field: one InputError naming the camera and the field (it crashed deep inside,
+    or ran and wrote NaN into rig_config.json)."""
+    rig, observations, _ = make_rig(3)
+    spoil(rig, observations)
+    with pytest.raises(InputError, match=rf"camera 'cam1'.*{field}"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="ground")

@@ -139,7 +139,7 @@ def test_a_change_along_what_a_camera_barely_sees_is_not_a_move():
     from types import SimpleNamespace
 
     from rigcal import poses
-    from rigcal.replay import _moved_since_first
+    from rigcal.replay import FirstSeen, _moved_since_first
     from rigcal.validate import Tolerances
 
     def check(shifts, sigma_x, turned=None):
@@ -150,11 +150,91 @@ def test_a_change_along_what_a_camera_barely_sees_is_not_a_move():
 
     names = ["cam0", "cam1", "cam2", "cam3", "cam4", "cam5"]
     before = check(dict.fromkeys(names, 0.0), {})
-    first = {n: (before.refined[n], 0.0, np.array(before.cameras[n]["sigma_axes"])) for n in names}
+    first = {n: FirstSeen(before.refined[n], 0.0, np.array(before.cameras[n]["sigma_axes"])) for n in names}
     wander = {"cam0": 0.0, "cam1": 0.0087, "cam2": -0.0002, "cam3": 0.0169, "cam4": 0.0029, "cam5": 0.0252}
     moved = _moved_since_first(first, check(wander, {"cam5": 57.0, "cam3": 36.0, "cam1": 43.0}), Tolerances(), "cam0")
-    assert not any(m for m, _ in moved.values())
+    assert not any(c.moved for c in moved.values())
     # The same wander with the σ term left out is what used to be reported as a move.
-    assert _moved_since_first(first, check(wander, {"cam5": 57.0}), Tolerances(change_sigma_share=0.0), "cam0")["cam5"][0]
+    assert _moved_since_first(first, check(wander, {"cam5": 57.0}), Tolerances(change_sigma_share=0.0), "cam0")["cam5"].moved
     knocked = _moved_since_first(first, check(wander, {"cam5": 57.0, "cam3": 36.0, "cam1": 43.0}, turned="cam2"), Tolerances(), "cam0")
-    assert [n for n, (m, _) in knocked.items() if m] == ["cam2"]
+    assert [n for n, c in knocked.items() if c.moved] == ["cam2"]
+
+
+def _turned(turns_deg: dict[str, float], unobserved: dict[str, list[str]] | None = None, sigma_ry: float = 0.05):
+    """One window's check in which each camera turned about the vertical by ``turns_deg``."""
+    from types import SimpleNamespace
+
+    from rigcal import poses
+
+    refined = {n: poses.make_pose(poses.so3_exp([0, np.radians(d), 0]), [0, 0, 0]) for n, d in turns_deg.items()}
+    cameras = {n: {"sigma_axes": [0.07, sigma_ry, 0.07, 5.0, 5.0, 5.0], "unobserved": (unobserved or {}).get(n, [])} for n in turns_deg}
+    return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[])
+
+
+def _moved(turns_deg, **kw) -> dict:
+    from rigcal.replay import _first_seen, _moved_since_first
+    from rigcal.validate import Tolerances
+
+    before = _turned(dict.fromkeys(turns_deg, 0.0), kw.get("unobserved"), kw.get("sigma_ry", 0.05))
+    first = {n: _first_seen(before, n, 0.0) for n in turns_deg}
+    return _moved_since_first(first, _turned(turns_deg, **kw), Tolerances(), "cam0")
+
+
+def test_the_reference_moved_when_all_the_others_turned_together():
+    moved = _moved({"cam0": 0.0, "cam1": -1.0, "cam2": -0.95, "cam3": -1.05})
+    assert [n for n, c in moved.items() if c.moved] == ["cam0"]
+    assert "turned by about -1.00° about ry" in moved["cam0"].why and "reference moved" in moved["cam0"].why
+    # One of them wandering off does not hide it; two of three going their own ways is no common turn.
+    assert _moved({"cam0": 0.0, "cam1": -1.0, "cam2": 0.1, "cam3": -1.05})["cam0"].moved
+    assert not _moved({"cam0": 0.0, "cam1": -1.0, "cam2": 0.1, "cam3": 0.9})["cam0"].moved
+
+
+def test_one_knocked_camera_of_a_three_camera_rig_is_not_a_reference_move():
+    """The old rule took the median of the others' |turn|: with two others, one knocked by 1° made it 0.5°."""
+    moved = _moved({"cam0": 0.0, "cam1": 1.0, "cam2": 0.02})
+    assert not moved["cam0"].moved and moved["cam1"].moved
+
+
+def test_cameras_not_tied_to_the_reference_turning_together_are_no_reference_move():
+    """A 320×180 replay: cam1-cam3 are joined to each other, not to cam0, on yaw; they turned as one between windows
+    (σ 1.2-1.6°) and the reference was called moved."""
+    turns = {"cam0": 0.0, "cam1": -1.55, "cam2": -0.9, "cam3": -1.1}
+    blind = {n: ["ry"] for n in ("cam1", "cam2", "cam3")}
+    assert not any(c.moved for c in _moved(turns, unobserved=blind, sigma_ry=1.4).values())
+    # Seen by the edges, the same turn is the reference's.
+    assert _moved(turns, sigma_ry=0.05)["cam0"].moved
+
+
+def test_a_calibration_whose_reference_is_not_in_the_data_names_the_calibration(rig_files, tmp_path):
+    from rigcal.errors import InputError
+    from rigcal.io import read_dataset
+    from rigcal.io.calibration import Calibration
+    from rigcal.validate import validate
+
+    path, rig, _, _ = rig_files
+    cal = Calibration("camZ", dict(rig.world_from_camera), source=tmp_path / "cal.json")
+    with pytest.raises(InputError, match=r"cal\.json.*reference.*'camZ' is not in the data"):
+        validate(read_dataset(path), cal)
+
+
+@pytest.mark.parametrize("options, field", [({"windows": 0}, "--windows"), ({"windows": -1}, "--windows"),
+                                            ({"window_s": -5.0}, "--window-s"), ({"window_s": 0.0}, "--window-s")])
+def test_replay_windows_must_make_sense(tmp_path, options, field):
+    from rigcal.errors import InputError
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    with pytest.raises(InputError, match=field):
+        replay_validate(tmp_path / "rec.mcap", Calibration("cam0", {"cam0": np.eye(4)}), **options)
+
+
+def test_a_camera_the_data_pins_down_too_loosely_is_not_said_to_hold(tmp_path, capsys):
+    """320×180: the edges tie no camera's yaw to the reference (σ 1.7°, 130 mm); 3σ excused corrections up to
+    5° / 390 mm, so even a knocked calibration "held". Now such a camera is unchecked, and the exit status says so."""
+    tiny = generate(SynthConfig(scene="furnished", width=320, height=180, frames=2, seed=0))
+    paths = write_scene(tiny, tmp_path)
+    code = main(["validate", str(paths["depth"]), "--calibration", str(paths["truth"]), "-o", str(tmp_path), "-q"])
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert code == 1 and doc["verdict"] == "unchecked" and doc["moved"] == []
+    assert doc["unchecked"] and "cam0" not in doc["unchecked"]
+    assert all(doc["cameras"][n]["holds"] is None and "too loosely pinned down" in doc["cameras"][n]["why"][0] for n in doc["unchecked"])

@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)  # no unknown keys, no NaN or infinite numbers
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # no unknown keys, no NaN or infinite numbers, no "1" for 1 or true for 1.0
 
 
 _Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes

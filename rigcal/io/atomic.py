@@ -8,27 +8,59 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from ..errors import InputError
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it over ``path`` on success only."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    """Yield a temporary path beside ``path``; rename it over ``path`` on success only.
+
+    A file system error (no space, no permission) is an :class:`InputError` naming ``path``: one line, not a traceback.
+    """
+    with atomic_paths([path]) as (tmp,):
+        yield tmp
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: list[str | Path]) -> Iterator[list[Path]]:
+    """Temporary paths beside ``paths``, renamed over them only when every one was written: a run that fails
+    half-way through its outputs leaves the earlier set whole, not half old and half new."""
+    paths = [Path(p) for p in paths]
+    temporaries: list[Path] = []
+    current = paths[0] if paths else None
+    try:
+        for path in paths:
+            current = path
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            os.close(fd)
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give results the usual permissions
+            temporaries.append(Path(tmp))
+        yield list(temporaries)
+        for tmp, path in zip(temporaries, paths):
+            current = path
+            os.replace(tmp, path)
+    except OSError as exc:
+        raise InputError(f"cannot be written ({exc.strerror or exc})", file=current) from None
+    finally:
+        for tmp in temporaries:
+            if tmp.exists():
+                tmp.unlink()
+
+
+def _umask() -> int:
     umask = os.umask(0)
     os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give results the usual permissions
-    tmp_path = Path(tmp)
-    try:
-        yield tmp_path
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
+    return umask
 
 
 def write_text(path: str | Path, text: str) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return Path(path)
+    return write_texts({path: text})[0]
+
+
+def write_texts(files: dict[str | Path, str]) -> list[Path]:
+    """Write every file (path -> text, UTF-8) atomically as one set."""
+    with atomic_paths(list(files)) as temporaries:
+        for tmp, text in zip(temporaries, files.values()):
+            tmp.write_text(text, encoding="utf-8")
+    return [Path(p) for p in files]

@@ -161,10 +161,15 @@ def _timing(result) -> dict[str, float]:
 
 
 def write_calibration(path: str | Path, result) -> Path:
-    """Write the full ``calibration.json`` atomically: strict JSON, a figure that could not be computed
-    (an edge with no inlier has no RMS) written as null, never as NaN."""
+    """Write the full ``calibration.json`` atomically (:func:`calibration_text`)."""
+    return write_text(path, calibration_text(result))
+
+
+def calibration_text(result) -> str:
+    """The full ``calibration.json``: strict JSON, a figure that could not be computed (an edge with no inlier
+    has no RMS) written as null, never as NaN."""
     doc = _finite(json.loads(json.dumps(calibration_document(result), default=_json_default)))
-    return write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
 
 
 def _finite(value):

@@ -46,7 +46,12 @@ def rig_config(rig: Rig) -> list[dict]:
 
 
 def write_rig_config(path: str | Path, rig: Rig) -> Path:
-    return write_text(path, json.dumps(rig_config(rig), indent=2) + "\n")
+    return write_text(path, rig_config_text(rig))
+
+
+def rig_config_text(rig: Rig) -> str:
+    """``rig_config.json`` as strict JSON (a pose that is not finite is an error, not a NaN in the file)."""
+    return json.dumps(rig_config(rig), indent=2, allow_nan=False) + "\n"
 
 
 def rigid3d(a_from_b: np.ndarray):
@@ -146,22 +151,37 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     (default: inside the model directory) before the new model replaces them file by file.
     Returns what was changed."""
     model_dir = update.model.model_dir
-    backup = Path(backup_root or model_dir) / time.strftime("backup-%Y%m%d-%H%M%S")
-    backup.mkdir(parents=True, exist_ok=False)
+    backup = _new_backup_dir(Path(backup_root or model_dir))
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
     for p in originals:
         shutil.copy2(p, backup / p.name)
     staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
     try:
-        if any(p.suffix == ".txt" for p in originals) and not any(p.suffix == ".bin" for p in originals):
+        # Each format the model is kept in: a directory holding both must not end up with two different models.
+        if any(p.suffix == ".txt" for p in originals):
             update.model.reconstruction.write_text(str(staging))
-        else:
+        if any(p.suffix == ".bin" for p in originals) or not originals:
             update.model.reconstruction.write_binary(str(staging))
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return {"backup": str(backup), "sensors": update.sensors}
+
+
+def _new_backup_dir(root: Path) -> Path:
+    """A new ``backup-<time>`` directory under ``root`` (``-2``, ``-3``... after it when one from the same second exists):
+    an earlier backup is never written into."""
+    stamp = time.strftime("backup-%Y%m%d-%H%M%S")
+    root.mkdir(parents=True, exist_ok=True)
+    for k in range(1, 1000):
+        backup = root / (stamp if k == 1 else f"{stamp}-{k}")
+        try:
+            backup.mkdir()
+            return backup
+        except FileExistsError:
+            continue
+    raise InputError("has 999 backups from this second already", file=root)
 
 
 def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None) -> dict:

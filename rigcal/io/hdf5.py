@@ -15,7 +15,7 @@ import numpy as np
 from .. import poses
 from ..errors import InputError
 from ..pooling import pool_confidence, pool_median
-from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor
+from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor, no_depth_warning
 from .atomic import atomic_path
 
 FORMAT = "depth"
@@ -154,8 +154,6 @@ class _CameraReader:
             raise self.fail("pooled_depth", "missing, and there are no raw_frames/depth_map to pool")
 
         depth = np.where(np.isfinite(depth) & (depth > 0), depth * np.float32(scale), np.float32(np.nan))
-        if not np.any(np.isfinite(depth)):
-            raise self.fail("pooled_depth", "has no valid depth (all zero, NaN or infinite)")
 
         pose_ds = self.dataset("world_from_camera", (4, 4), required=False)
         world_from_camera = None
@@ -216,7 +214,9 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
         raise InputError(f"unknown reference camera (cameras: {', '.join(sensors)})", file=path, camera=ref)
     world_from_camera = {n: (np.eye(4) if p is None else p) for n, p in initial.items()}
     rig = Rig(sensors, world_from_camera, ref)
-    return Dataset(rig, observations, path, {n: p is not None for n, p in initial.items()})
+    warnings = [no_depth_warning(n, "pooled_depth") for n, obs in observations.items() if not obs.valid.any()]
+    return Dataset(rig, observations, path, {n: p is not None for n, p in initial.items()}, warnings)
+
 
 
 def write_depth_file(

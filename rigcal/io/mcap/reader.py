@@ -64,7 +64,7 @@ import numpy as np
 from ... import poses
 from ...errors import InputError
 from ...pooling import pool_confidence, pool_median
-from ...rig import Dataset, DepthObservation, Rig, Sensor
+from ...rig import Dataset, DepthObservation, Rig, Sensor, no_depth_warning
 from .cameras import camera_intrinsics, camera_names, choose_depth_topics, unused_depth
 from .checks import check_usable, with_health
 from .collect import ChunkCache, Decimator, Pass
@@ -156,9 +156,7 @@ def read_mcap(
             pooled = dict(zip(jobs, pool.map(_pool_camera, jobs.values())))
         for name, (depth, confidence) in pooled.items():
             if not np.any(np.isfinite(depth)):
-                raise InputError(
-                    f"has no valid depth in the window {window.text} (all zero, NaN or infinite)", file=path, camera=name, field=f"topic {topics_of[name]}"
-                )
+                box.warnings.append(no_depth_warning(name, f"topic {topics_of[name]} in the window {window.text}"))
             observations[name] = DepthObservation(depth, confidence, len(jobs[name][0]), kept_stamps[name])
         del jobs
 
