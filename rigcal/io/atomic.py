@@ -61,6 +61,9 @@ def write_text(path: str | Path, text: str) -> Path:
 def write_texts(files: dict[str | Path, str]) -> list[Path]:
     """Write every file (path -> text, UTF-8) atomically as one set."""
     with atomic_paths(list(files)) as temporaries:
-        for tmp, text in zip(temporaries, files.values()):
-            tmp.write_text(text, encoding="utf-8")
+        for tmp, (path, text) in zip(temporaries, files.items()):
+            try:
+                tmp.write_text(text, encoding="utf-8")
+            except OSError as exc:  # named here: the set's other files are fine
+                raise InputError(f"cannot be written ({exc.strerror or exc})", file=path) from None
     return [Path(p) for p in files]
