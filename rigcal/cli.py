@@ -338,6 +338,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
 def inspect(
     input: Annotated[Path, typer.Argument(help="HDF5 depth file or MCAP recording")],
     world_frame: Annotated[str, typer.Option(help="MCAP: tf world frame")] = "map",
+    read_all: Annotated[bool, typer.Option(help="MCAP: read every chunk, to find damage (else the index counts the chunks after the first)")] = False,
 ) -> None:
     """List every camera: image size, valid pixels, depth range, frames, initial extrinsic."""
     import numpy as np
@@ -345,12 +346,23 @@ def inspect(
     from .io import read_dataset
     from .io.signature import is_mcap
 
-    read_options = {}
+    read_options, frames, span = {}, {}, ""
     if is_mcap(input):
-        _describe_recording(input, world_frame)
-        read_options = {"world_frame": world_frame, "require_tf": False}
-    dataset = read_dataset(input, **read_options)
-    table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s)")
+        from .io.mcap.reader import DECIMATED
+
+        info = _describe_recording(input, world_frame, read_all)
+        frames = {c["name"]: c["frames"] for c in info["cameras"]}  # the whole recording's, from its index
+        start, end = _inspect_window(info["duration_s"] or 0.0)
+        read_options = {"world_frame": world_frame, "require_tf": False, "start": start, "end": end, "max_frames": INSPECT_FRAMES}
+        span = f"; valid and depth range: up to {INSPECT_FRAMES} frames pooled" + ("" if start is None else f" from {start:.1f}–{end:.1f} s")
+    try:
+        dataset = read_dataset(input, **read_options)
+    except InputError:
+        if read_options.get("start") is None:
+            raise
+        read_options.update(start=None, end=None)  # nothing usable in that window: the whole recording, then
+        dataset, span = read_dataset(input, **read_options), f"; valid and depth range: up to {INSPECT_FRAMES} frames pooled"
+    table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s){span}")
     for col in ("camera", "size", "fx", "valid", "depth range (m)", "frames", "initial extrinsic"):
         table.add_column(col, justify="left" if col == "camera" else "right")
     for name, sensor in dataset.rig.sensors.items():
@@ -364,19 +376,35 @@ def inspect(
             f"{sensor.intrinsics.fx:.1f}",
             f"{100 * valid.mean():.1f} %",
             f"{lo:.2f} – {hi:.2f}",
-            str(obs.frame_count),
+            str(frames.get(name, obs.frame_count)),
             "yes" if dataset.has_initial_pose.get(name) else "[red]no[/red]",
         )
     out.print(table)
+    if missing := [n for n in frames if n not in dataset.rig.sensors]:
+        out.print(f"[yellow]camera(s) without depth frames in that window: {', '.join(missing)}[/yellow]")
     for message in dataset.warnings:
+        if frames and DECIMATED in message:
+            continue  # inspect pools a few frames on purpose
         out.print(f"[yellow]warning[/yellow]: {message}")
 
 
-def _describe_recording(path: Path, world_frame: str) -> None:
+INSPECT_FRAMES = 5  # depth frames per camera `rigcal inspect` pools from an MCAP recording ...
+INSPECT_SECONDS = 1.0  # ... within this long a window in its middle: decompressing a 1.4 GB recording took 4 s
+
+
+def _inspect_window(duration_s: float) -> tuple[float | None, float | None]:
+    """The middle ``INSPECT_SECONDS`` of a recording (start and end, seconds), or the whole of a short one."""
+    if duration_s <= 1.5 * INSPECT_SECONDS:
+        return None, None
+    start = duration_s / 2 - INSPECT_SECONDS / 2
+    return start, start + INSPECT_SECONDS
+
+
+def _describe_recording(path: Path, world_frame: str, read_all: bool = False) -> dict:
     """What an MCAP recording holds; an unusable one ends here with its reason (exit 2)."""
     from .io.mcap import describe_mcap
 
-    info = describe_mcap(path, world_frame=world_frame)
+    info = describe_mcap(path, world_frame=world_frame, read_all=read_all)
     out.print(
         f"{path}: MCAP, profile {info['profile'] or '–'}, {info['dialect'] or 'unknown'} dialect, "
         f"{info['messages']} messages over {info['duration_s'] or 0:.1f} s, written by {info['library'] or '?'}"
@@ -391,6 +419,7 @@ def _describe_recording(path: Path, world_frame: str) -> None:
         out.print(f"[yellow]warning[/yellow]: {line}")
     if not info["usable"]:
         raise InputError("; ".join(info["missing"]) or "no usable depth camera", file=path)
+    return info
 
 
 @app.command()

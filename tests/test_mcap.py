@@ -446,9 +446,19 @@ def test_a_window_leaves_the_chunks_outside_it_unread_and_reads_the_same(scene6,
         assert skipped > total / 3 and read + skipped == total
     windowed = read_mcap(path, start=start, end=end)
     assert windowed.rig.names == scene6.initial.names and all(o.frame_count == 2 for o in windowed.observations.values())
+    described = describe_mcap(path)  # `rigcal inspect`: the chunks after the first looks are counted from the index
+    assert described["chunks"]["read"] < total
     monkeypatch.setattr(Container, "indexed", property(lambda self: False))
     assert _window_read_counts(path, start, end)[1:] == (0, total)
     _same_dataset(windowed, read_mcap(path, start=start, end=end))
+    everything = describe_mcap(path)
+    assert everything["chunks"]["read"] == total - damaged
+    # The note on the chunks counted differs; and a damaged chunk shows only when it is read (its messages are
+    # counted from the index when it is not).
+    differ = {"chunks", "health"} | ({"messages", "topics", "cameras"} if damaged else set())
+    assert {k: v for k, v in described.items() if k not in differ} == {k: v for k, v in everything.items() if k not in differ}
+    if not damaged:
+        assert described["health"][:-1] == everything["health"] and "counted from the index, not read" in described["health"][-1]
     truth = read_mcap(written)
     name = scene6.initial.names[0]
     if case in ("camera infos at the ends", "the window's camera infos undecodable", "the window's camera infos in damaged chunks"):
@@ -935,3 +945,19 @@ def test_real_rosbag2_cdr_recording():
     with open(CDR_TEST, "rb") as f:
         decoded = list(make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
     assert len(decoded) == 7
+
+
+def test_inspect_pools_a_few_frames_from_the_middle_and_counts_them_all(ros2_file, monkeypatch, capsys):
+    """`rigcal inspect` of a 1.4 GB recording took 9.1 s and 1.0 GB: it decompressed the file twice, to describe
+    it and to pool 30 frames per camera. The index counts the frames; a few from a window in the middle give the
+    valid share and the depth range (2.3 s, 0.27 GB)."""
+    import rigcal.cli
+    from rigcal.cli import main
+
+    path, _ = ros2_file
+    monkeypatch.setattr(rigcal.cli, "INSPECT_SECONDS", 0.1)  # the recording is 0.2 s long
+    monkeypatch.setattr(rigcal.cli, "INSPECT_FRAMES", 1)
+    assert main(["inspect", str(path)]) == 0
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps the title
+    assert "up to 1 frames pooled from" in out and "spread evenly" not in out
+    assert out.count("│ 4 │") >= 3  # every camera's 4 frames in the recording, not the 1 pooled

@@ -123,6 +123,8 @@ class Pass:
         damaged chunk, of another frame_id), the reader falls back on the infos outside the window,
         so the pass is made again reading everything.
         """
+        if self.pixels == "first" and self.skip and self.want is None and self.box.indexed:
+            return self._feed_all(self._seen_enough)
         if not self._may_skip():
             return self._feed_all(None)._remember()
         before = self.box.counters()
@@ -190,6 +192,29 @@ class Pass:
             if len(times):
                 self._outside(t, int(times.min()), int(times.max()), len(times))
         return Stand(self.cache.messages[chunk.offset] if cached else ())
+
+    def _seen_enough(self, chunk: Record) -> Stand | None:
+        """describe_mcap's pass: a chunk all of whose channels it has looked at as much as it looks (one decoded
+        message of an image or info topic, 2000 transforms) is counted from its index instead of read: a
+        recording's first chunks describe it (4 HD720 cameras, 1.4 GB: 480 chunks read -> 6)."""
+        index = self.box.chunk_messages(chunk)
+        if not index:
+            return None
+        for channel_id in index:
+            t = self.by_channel.get(channel_id)
+            if t is None or not self._looked_at(t):
+                return None
+        for channel_id, times in index.items():
+            self.by_channel[channel_id].count += len(times)  # all feed() would have done with them
+        return Stand()
+
+    def _looked_at(self, t: Topic) -> bool:
+        """Whether the "first" pass has all it takes of the topic (what :meth:`feed` would not look at again)."""
+        if t.kind is None:
+            return t.message_encoding != "ros1" or norm_schema(t.schema) != norm_schema(ROS_IMAGE) or t.topic in self.ros1_images
+        if t.kind == "tf":
+            return t.count > 2000
+        return t.count - t.bad_messages >= 1
 
     def _outside(self, t: Topic, first: int, last: int, n: int) -> None:
         """Count ``n`` messages of ``t`` logged from ``first`` to ``last`` outside the window (depth and confidence)."""

@@ -20,11 +20,13 @@ def recording_seconds(path: str | Path) -> float:
         return box.duration_s or 0.0
 
 
-def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
+def describe_mcap(path: str | Path, *, world_frame: str = "map", read_all: bool = False) -> dict:
     """What an MCAP file holds and what rigcal can use of it (for ``rigcal inspect``); never raises on content.
 
     Decodes only the first message of each image and camera-info topic (and the
-    transforms), so it is quick on long recordings. Keys: path, size_bytes,
+    transforms), so it is quick on long recordings; in a file whose index can be
+    trusted the chunks after those are counted from the index, not read (unless
+    ``read_all``: damage in a chunk shows only when it is read). Keys: path, size_bytes,
     profile, library, dialect, summary, health (warnings about the container),
     start_ns, end_ns, duration_s, messages, topics (topic, schema, message_encoding,
     count, role, encoding, frame_id, note), cameras (name, frame_id, depth_topic,
@@ -35,8 +37,11 @@ def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
     path = Path(path)
     world_frame = world_frame.lstrip("/")
     with open_mcap(path) as box:
-        p = Pass(box, Window(None, None, "all"), "first").run()
+        p = Pass(box, Window(None, None, "all"), "first", skip=not read_all).run()
         health = box.health_notes() + box.warnings
+        if box.chunks_skipped:
+            health.append(f"{box.chunks_skipped} of {box.chunks_total} chunks were counted from the index, not read: damage in "
+                          "them does not show here (read them all with `rigcal inspect --read-all`)")
         topics = [
             {
                 "topic": t.topic,
@@ -108,7 +113,7 @@ def describe_mcap(path: str | Path, *, world_frame: str = "map") -> dict:
             "start_ns": box.start_ns,
             "end_ns": box.end_ns,
             "duration_s": box.duration_s,
-            "messages": box.messages_read,
+            "messages": sum(t.count for t in p.topics.values()),  # read, or counted from the index
             "chunks": {"read": box.chunks_read, "unreadable": box.chunks_bad},
             "topics": topics,
             "cameras": cameras,

@@ -75,6 +75,9 @@ from .tf import TfGraph, rigcal_from_ros, unreachable
 from .window import make_window, span_text
 
 
+DECIMATED = "spread evenly over it"  # the note of a camera with more frames in the window than max_frames
+
+
 def read_mcap(
     path: str | Path,
     *,
@@ -140,7 +143,7 @@ def read_mcap(
             stamps = np.array([f["stamp"] for f in frames], dtype=np.int64)
             total = len(p.stamps[(fid, topic)])
             if total > len(frames):
-                box.warnings.append(f"camera '{name}': {total} depth frames in the window; pooled {len(frames)} spread evenly over it (max_frames={max_frames})")
+                box.warnings.append(f"camera '{name}': {total} depth frames in the window; pooled {len(frames)} {DECIMATED} (max_frames={max_frames})")
             if "optical" not in fid:
                 box.warnings.append(f"camera '{name}': frame '{fid}' is not named as an optical frame; rigcal takes it as one (x right, y down, z forward)")
             sensors[name] = Sensor(name, intr)
