@@ -244,3 +244,17 @@ def test_a_file_system_error_while_writing_is_one_line(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=r"out\.json.*cannot be written \(No space left on device\)"):
         write_text(tmp_path / "out.json", "x")
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("cut", [0, 5, 100, 165, 180, 271])  # 165: inside the second image's name
+def test_a_truncated_images_bin_is_one_line_not_a_hang(tmp_path, make_rig, cut):
+    """Cut inside an image's name, pycolmap's reader ran on with memory growing until it was killed."""
+    from rigcal.io.colmap import read_colmap_model
+
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    read_colmap_model(model)  # whole: read
+    images = model / "images.bin"
+    images.write_bytes(images.read_bytes()[:cut])
+    with pytest.raises(InputError, match=r"images\.bin.*truncated or damaged"):
+        read_colmap_model(model)

@@ -10,10 +10,13 @@ this JSON, so it is written here and checked with ``pycolmap.read_rig_config``.
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import shutil
+import struct
 import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -99,10 +102,44 @@ def read_colmap_model(model_dir: str | Path) -> ColmapModel:
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise InputError("COLMAP model directory not found", file=model_dir)
+    _check_images_bin(model_dir / "images.bin")
     try:
         return ColmapModel(model_dir, pycolmap.Reconstruction(str(model_dir)))
     except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
         raise InputError(f"cannot be read as a COLMAP sparse model ({exc})", file=model_dir) from None
+
+
+_IMAGE_HEAD = struct.Struct("<I4d3dI")  # image_id, qvec (w, x, y, z), tvec, camera_id; then the name, NUL-terminated
+_POINT2D_BYTES = 24  # x, y (double), point3D_id (uint64)
+
+
+def _check_images_bin(path: Path) -> None:
+    """A truncated or damaged ``images.bin`` is an InputError before pycolmap reads it: cut inside an image's name,
+    pycolmap's reader ran on with memory growing until it was killed (5 runs in 6)."""
+    if not path.is_file():
+        return
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if path.stat().st_size else nullcontext(b"") as data:
+        size = len(data)
+
+        def damaged(what: str) -> InputError:
+            return InputError(f"is truncated or damaged ({what}, {size} bytes): not read", file=path)
+
+        if size < 8:
+            raise damaged("no image count")
+        (count,) = struct.unpack_from("<Q", data, 0)
+        pos = 8
+        for k in range(count):
+            if pos + _IMAGE_HEAD.size > size:
+                raise damaged(f"image {k + 1} of {count} cut short")
+            name_end = data.find(b"\0", pos + _IMAGE_HEAD.size)
+            if name_end < 0 or name_end + 9 > size:
+                raise damaged(f"image {k + 1} of {count} cut short")
+            (points,) = struct.unpack_from("<Q", data, name_end + 1)
+            pos = name_end + 9 + points * _POINT2D_BYTES
+            if pos > size:
+                raise damaged(f"image {k + 1} of {count} claims {points} points beyond the end")
+        if pos != size:
+            raise damaged(f"{size - pos} bytes after its {count} images")
 
 
 @dataclass
