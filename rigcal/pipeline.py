@@ -26,7 +26,7 @@ from .io.atomic import write_texts
 from .io.calibration import Calibration, calibration_text, read_calibration
 from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, rig_config_text
 from .rig import Dataset, Rig, check_dataset
-from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain
+from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain, stage_defects
 from .unproject import UnprojectConfig, unproject
 
 BAND_Y = (-0.05, 0.30)  # the near-floor band for figures and exports, metres above the floor
@@ -138,8 +138,11 @@ def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, d
     # Every section given is checked, also of a stage this run stops before (a misspelt key in the icp
     # section must not pass unnoticed under --stage ground); the run gets the configs of its chain.
     for name in dict.fromkeys([*chain, *config]):
+        given = config.get(name, {})
+        if isinstance(given, stages[name].Config):
+            given = given.model_dump()  # a stage's own Config object, checked again like a dict
         try:
-            validated = stages[name].Config(**config.get(name, {}))
+            validated = stages[name].Config.model_validate(given)
         except ValidationError as exc:
             raise InputError.from_validation(exc, file=source, prefix=name) from None
         if name in chain:
@@ -157,17 +160,21 @@ def refine(
     progress: Callable[[str], None] | None = None,
     config_source: Path | None = None,
     read_options: dict[str, Any] | None = None,
+    stages: dict[str, type] | None = None,
 ) -> RefineResult:
     """Run every stage up to and including ``stage`` and return the refined rig.
 
+    ``config`` holds one section per stage: a dict, or the stage's own ``Config``.
     ``read_options`` go to the reader (for MCAP: ``world_frame``, ``start``,
     ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.reader_for`).
+    ``stages`` adds stage classes by name to the installed ones, for a flow that
+    defines its own without packaging them (they may not take an installed name).
     """
     dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     start = initial_rig(dataset, init, reference)
-    stages = available_stages()
+    stages = _with_stages(available_stages(), stages or {})
     try:
         chain = stage_chain(stage, stages)
     except (KeyError, ValueError) as exc:  # unknown, or requirements in a cycle
@@ -201,6 +208,16 @@ def refine(
         cache=ctx.cache,
         read_seconds=read_seconds,
     )
+
+
+def _with_stages(installed: dict[str, type], given: dict[str, type]) -> dict[str, type]:
+    """The installed stages and the caller's own, each checked as a stage."""
+    for name, cls in given.items():
+        lacking = stage_defects(cls)
+        if lacking or name in installed or getattr(cls, "name", name) != name:
+            why = lacking or (f"'{name}' is an installed stage" if name in installed else f"its name is '{cls.name}'")
+            raise InputError(f"stage '{name}' cannot be used: {why}", field="stages")
+    return {**installed, **given}
 
 
 def _read(data: Dataset | str | Path, options: dict[str, Any]) -> tuple[Dataset, float]:

@@ -162,3 +162,32 @@ def test_a_dataset_built_in_memory_is_checked_like_a_file(make_rig, spoil, field
     spoil(rig, observations)
     with pytest.raises(InputError, match=rf"camera 'cam1'.*{field}"):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="ground")
+
+
+def test_a_flow_can_pass_its_own_stage_and_config_objects(make_rig):
+    """Inside an existing flow: a stage class that is not installed, and a stage's own Config object."""
+    from pydantic import BaseModel
+
+    from rigcal.stages import StageReport
+
+    class Lift:
+        name, requires, summary = "lift", (), "raises every camera by dy"
+
+        class Config(BaseModel):
+            dy: float = 0.1
+
+        def run(self, ctx, config):
+            for n in ctx.rig.names:
+                pose = ctx.rig.world_from_camera[n].copy()
+                pose[1, 3] += config.dy
+                ctx.set_pose(n, pose)
+            return StageReport("lift")
+
+    rig, observations, _ = make_rig(2)
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="lift", stages={"lift": Lift}, config={"lift": Lift.Config(dy=0.5)})
+    assert result.stages == ["lift"] and result.reports[0].config == {"dy": 0.5}
+    assert result.rig.world_from_camera["cam1"][1, 3] == pytest.approx(rig.world_from_camera["cam1"][1, 3] + 0.5)
+    with pytest.raises(InputError, match="'ground' is an installed stage"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="lift", stages={"ground": Lift})
+    with pytest.raises(InputError, match="no name"):
+        rigcal.refine(Dataset(rig, observations, Path("mem")), stage="lift", stages={"lift": object})

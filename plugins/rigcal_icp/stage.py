@@ -341,8 +341,8 @@ class IcpStage:
                 ctx.warn(
                     STAGE,
                     f"camera '{name}': no accepted edge ties its {', '.join(weak)} (world axes) to the reference "
-                    f"'{ctx.rig.reference}'; along these the result keeps to the initial calibration and is only as "
-                    f"good as it (σ {stated})",
+                    f"'{ctx.rig.reference}'; along these only the initial calibration's prior holds it, so it is no "
+                    f"better than that calibration (σ {stated})",
                     name,
                 )
         for name in result.unconnected:
