@@ -161,10 +161,13 @@ def refine(
     _check_dir_path(output, "--output")
     if export_mcap is not None:
         _check_file_path(export_mcap, "--export-mcap")
+    outputs = [(output / name, "--output") for name in OUTPUT_FILES.values()]
     _refuse_overwriting_inputs(
-        [(output / name, "--output") for name in OUTPUT_FILES.values()] + ([(export_mcap, "--export-mcap")] if export_mcap else []),
+        outputs + ([(export_mcap, "--export-mcap")] if export_mcap else []),
         [(input, "INPUT"), (init, "--init"), (truth, "--truth"), (config, "--config")],
     )
+    if export_mcap is not None and any(_same_file(export_mcap, path) for path, _ in outputs):
+        raise InputError(f"is one of the files written into {output}", file=export_mcap, field="--export-mcap")
     if colmap_model is not None:
         from .io.colmap import read_colmap_model
 
@@ -198,6 +201,8 @@ def _mcap_options(input: Path, world_frame: str, start, end, have_init: bool) ->
 
 def _check_dir_path(path: Path, option: str) -> None:
     """A directory can be made (or is) at ``path``: told before the work, not after it."""
+    if path.is_symlink() and not path.exists():
+        raise InputError("is a symbolic link to nothing", file=path, field=option)
     if path.exists() and not path.is_dir():
         raise InputError("exists and is not a directory", file=path, field=option)
     folder = next((p for p in path.parents if p.exists()), None)
@@ -212,8 +217,15 @@ def _refuse_overwriting_inputs(outputs: list[tuple[Path, str]], inputs: list[tup
     """Inputs are never modified: no output may be written over one of them."""
     for target, option in outputs:
         for source, what in inputs:
-            if source is not None and source.exists() and target.exists() and target.samefile(source):
+            if source is not None and source.exists() and _same_file(target, source):
                 raise InputError(f"would overwrite the {what} file; write the outputs elsewhere", file=target, field=option)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """The same file (links followed), whether or not it exists yet."""
+    if a.exists() and b.exists():
+        return a.samefile(b)
+    return os.path.realpath(a) == os.path.realpath(b)
 
 
 def _check_file_path(path: Path, option: str) -> None:
@@ -223,6 +235,8 @@ def _check_file_path(path: Path, option: str) -> None:
     folder = next((p for p in path.parents if p.exists()), None)
     if folder is not None and not folder.is_dir():
         raise InputError(f"cannot be written: '{folder}' is not a directory", file=path, field=option)
+    if folder is not None and not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"cannot be written: no permission to write in '{folder}'", file=path, field=option)
 
 
 def _truth_rig(result, truth_cal):

@@ -20,7 +20,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from . import __version__, poses
-from .errors import InputError
+from .errors import CalibrationError, InputError
 from .io import reader_for
 from .io.atomic import write_texts
 from .io.calibration import Calibration, calibration_text, read_calibration
@@ -174,6 +174,7 @@ def refine(
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     start = initial_rig(dataset, init, reference)
+    _check_depth(dataset, start.reference, chosen=reference is not None)
     stages = _with_stages(available_stages(), stages or {})
     try:
         chain = stage_chain(stage, stages)
@@ -208,6 +209,21 @@ def refine(
         cache=ctx.cache,
         read_seconds=read_seconds,
     )
+
+
+def _check_depth(dataset: Dataset, reference: str, chosen: bool) -> None:
+    """Some camera has depth, the reference among them: every pose is relative to it, so without depth nothing
+    could be tied to it (the run ended "OK" with every other camera unconnected)."""
+    blind = [n for n, obs in dataset.observations.items() if not obs.valid.any()]
+    if len(blind) == len(dataset.observations):
+        raise CalibrationError(f"no camera has valid depth ({', '.join(blind)}): nothing to calibrate")
+    if reference in blind:
+        others = ", ".join(n for n in dataset.rig.names if n not in blind)
+        raise InputError(
+            f"the reference camera has no valid depth; {'choose' if chosen else 'the first camera is the default: choose'} "
+            f"another with --reference ({others})",
+            file=dataset.source, camera=reference, field="--reference" if chosen else "reference",
+        )
 
 
 def _with_stages(installed: dict[str, type], given: dict[str, type]) -> dict[str, type]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .errors import InputError
+from .errors import CalibrationError, InputError
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import read_mcap, recording_seconds
@@ -22,7 +22,7 @@ from .io.mcap.collect import ChunkCache
 import numpy as np
 
 from . import poses
-from .validate import Tolerances, validate, validation_document
+from .validate import Tolerances, moved_reasons, validate, validation_document
 
 
 @dataclass
@@ -55,6 +55,7 @@ class Change(NamedTuple):
     moved: bool
     change: np.ndarray  # [rx, ry, rz (°), tx, ty, tz (mm)] since the first window
     why: str | None = None  # why it moved, where the change itself does not say (the reference)
+    undo: np.ndarray | None = None  # the reference: the world transform that takes its move out of the others' poses
 
 
 def _first_seen(check, name: str, start_s: float) -> FirstSeen:
@@ -82,33 +83,73 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
     The reference cannot move by construction (every pose is relative to it); it
     moved when the other cameras all turned the same way, by :func:`_common_turn`.
     """
-    change, sigma, blind = {}, {}, {}
-    for name, after in now.refined.items():
-        if name in first and name not in now.unchecked:
-            seen = first[name]
-            turn = after[:3, :3] @ seen.pose[:3, :3].T
-            change[name] = np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - seen.pose[:3, 3])])
-            sigma[name] = np.maximum(seen.sigma, _sigma(now, name))
-            blind[name] = seen.unobserved | _unobserved(now, name)
+    sigma, blind, checked = {}, {}, [n for n in now.refined if n in first and n not in now.unchecked]
+    for name in checked:
+        sigma[name] = np.maximum(first[name].sigma, _sigma(now, name))
+        blind[name] = first[name].unobserved | _unobserved(now, name)
+    change = {n: _change(first[n].pose, now.refined[n]) for n in checked}
     floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
-    moved = {}
-    for name, c in change.items():
-        others = np.abs([change[m] for m in change if m != name])
-        limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
-        moved[name] = Change(bool(np.any(np.abs(c) > limit)), c)
+
+    def judged(changes: dict[str, np.ndarray]) -> dict[str, Change]:
+        out = {}
+        for name, c in changes.items():
+            others = np.abs([changes[m] for m in changes if m != name])
+            limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
+            out[name] = Change(bool(np.any(np.abs(c) > limit)), c)
+        return out
+
+    moved = judged(change)
     if reference in change:
         others = {m: c for m, c in change.items() if m != reference}
-        why = _common_turn(others, {m: floor + tol.change_sigma_share * sigma[m] for m in others}, blind, first[reference].start_s)
-        if why:
-            moved[reference] = Change(True, change[reference], why)
+        turned = _common_turn(others, {m: floor + tol.change_sigma_share * sigma[m] for m in others}, blind)
+        if turned is not None:
+            # The others moved with the reference: each is judged on what is left with the reference's move taken
+            # out (their common turn about its centre, then their common shift), else the far ones' lever arm named
+            # them moved too (640×360, a 1° / 2 cm knock of the reference: cam2 and cam3 "shifted by 114 mm").
+            centre = now.refined[reference][:3, 3]
+            undo = _turn_about(poses.so3_exp(-np.radians(turned)), centre)
+            shift = np.median([(undo @ now.refined[m])[:3, 3] - first[m].pose[:3, 3] for m in others], axis=0)
+            undo[:3, 3] -= shift
+            moved.update(judged({m: _change(first[m].pose, undo @ now.refined[m]) for m in others}))
+            axis = int(np.argmax(np.abs(turned)))
+            moved[reference] = Change(
+                True, np.r_[-turned, -1000.0 * shift],
+                f"the other cameras all turned by about {turned[axis]:+.2f}° about {ROTATION_AXES[axis]} since "
+                f"{first[reference].start_s:.1f} s: the reference moved", undo,
+            )
     return moved
+
+
+def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.ndarray, tol: Tolerances) -> None:
+    """The reference moved: the others' corrections against the calibration carry its move (and, for a far camera,
+    its lever arm: 114 mm at 6 m for 1°), so each is judged on what is left with ``undo`` applied (in place)."""
+    for name, entry in check.cameras.items():
+        if name == calibration.reference or name in check.unchecked or entry.get("holds") is None:
+            continue
+        before, after = calibration.world_from_sensor[name], undo @ check.refined[name]
+        left = (poses.rotation_angle_deg(after[:3, :3] @ before[:3, :3].T), 1000.0 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])))
+        entry["correction_without_reference_move"] = {"rotation_deg": round(left[0], 4), "translation_mm": round(left[1], 2)}
+        entry["why"] = moved_reasons(entry, tol, left)
+        entry["holds"] = not entry["why"]
+
+
+def _change(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """A camera's change ``[rx, ry, rz (°), tx, ty, tz (mm)]``: its turn in world axes and its centre's displacement."""
+    turn = after[:3, :3] @ before[:3, :3].T
+    return np.concatenate([np.degrees(poses.so3_log(turn)), 1000.0 * (after[:3, 3] - before[:3, 3])])
+
+
+def _turn_about(rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """The world transform that turns by ``rotation`` (world axes) about the point ``centre``."""
+    return poses.make_pose(rotation, centre - rotation @ centre)
 
 
 ROTATION_AXES = ("rx", "ry", "rz")
 
 
-def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]], since_s: float) -> str | None:
-    """Did the cameras (all but the reference) turn together? Then the reference did, the other way.
+def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]]) -> np.ndarray | None:
+    """Did the cameras (all but the reference) turn together? Then the reference did, the other way: their common
+    turn (degrees per world axis; 0 on an axis they did not turn about together), else None.
 
     Rotation only: a weakly seen translation, e.g. along a corridor, drifts for a
     whole chain of cameras at once. Per axis, only the cameras an accepted edge
@@ -120,6 +161,7 @@ def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], bl
     ``change_sigma_share`` of their σ), so that neither one knocked camera of
     three nor random wander of the rest is taken for a common turn.
     """
+    turned = np.zeros(3)
     for k, axis in enumerate(ROTATION_AXES):
         seen = [m for m in change if axis not in blind.get(m, frozenset())]
         if len(seen) < 2:
@@ -127,8 +169,8 @@ def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], bl
         common = float(np.median([change[m][k] for m in seen]))
         beyond = [m for m in seen if np.sign(change[m][k]) == np.sign(common) and abs(change[m][k]) > limit[m][k]]
         if len(beyond) >= max(2, len(seen) - 1):
-            return f"the other cameras all turned by about {common:+.2f}° about {axis} since {since_s:.1f} s: the reference moved"
-    return None
+            turned[k] = common
+    return turned if turned.any() else None
 
 
 def _sigma(check, name: str) -> np.ndarray:
@@ -147,6 +189,9 @@ def time_windows(duration_s: float, window_s: float | None, count: int) -> list[
         count = max(1, int(duration_s // window_s))
     step = duration_s / count
     return [(i * step, duration_s if i == count - 1 else (i + 1) * step) for i in range(count)]
+
+
+MAX_WINDOWS = 1000  # each window is a calibration of its own: a few seconds
 
 
 def replay_validate(
@@ -173,6 +218,11 @@ def replay_validate(
     if window_s is not None and not window_s > 0:
         raise InputError(f"must be a positive number of seconds, got {window_s}", file=path, field="--window-s")
     duration = recording_seconds(path)
+    if window_s is not None and duration / window_s > MAX_WINDOWS:
+        raise InputError(f"{window_s} s makes {duration / window_s:.0f} windows of a {duration:.1f} s recording (at most {MAX_WINDOWS})",
+                         file=path, field="--window-s")
+    if windows > MAX_WINDOWS:
+        raise InputError(f"at most {MAX_WINDOWS}, got {windows}", file=path, field="--windows")
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors = [], [], {}, []
@@ -183,7 +233,7 @@ def replay_validate(
         try:
             dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False, cache=cache)
             v = validate(dataset, calibration, tol, stage=stage, snapshot=False)  # judged on its change between windows
-        except InputError as exc:
+        except (InputError, CalibrationError) as exc:  # e.g. no camera has depth in it
             errors.append(exc)
             warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {exc}")
             continue
@@ -193,7 +243,11 @@ def replay_validate(
         for name in v.refined:
             if name not in v.unchecked and name not in first:
                 first[name] = _first_seen(v, name, start)
-        for name, (moved_now, change, why) in _moved_since_first(first, v, tol, calibration.reference).items():
+        changes = _moved_since_first(first, v, tol, calibration.reference)
+        undo = changes[calibration.reference].undo if calibration.reference in changes else None
+        if undo is not None:
+            _judge_without_the_reference_move(v, calibration, undo, tol)
+        for name, (moved_now, change, why, _) in changes.items():
             entry = v.cameras[name]
             entry["change_rotation_deg"] = round(float(np.linalg.norm(change[:3])), 4)
             entry["change_translation_mm"] = round(float(np.linalg.norm(change[3:])), 2)

@@ -129,16 +129,7 @@ def validate(
         if floor:
             entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)
             entry["floor_height_mm"] = round(float(floor["height_mm"]), 2)
-        reasons = []
-        # What the data cannot pin down (the solved graph's 3σ) is no evidence of a move.
-        if entry["correction_rotation_deg"] > max(tol.rotation_deg, 3 * entry.get("sigma_rotation_deg", 0.0)):
-            reasons.append(f"rotated by {entry['correction_rotation_deg']:.2f}°")
-        if entry["correction_translation_mm"] > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
-            reasons.append(f"shifted by {entry['correction_translation_mm']:.1f} mm")
-        if floor and abs(entry["floor_tilt_deg"]) > tol.tilt_deg:
-            reasons.append(f"floor tilted by {entry['floor_tilt_deg']:.2f}°")
-        if floor and abs(entry["floor_height_mm"]) > tol.height_mm:
-            reasons.append(f"floor off by {entry['floor_height_mm']:.1f} mm")
+        reasons = moved_reasons(entry, tol)
         entry["holds"] = not reasons
         entry["why"] = reasons
         coarse = _unresolved(entry, tol) if snapshot and unc and name != calibration.reference else None
@@ -155,6 +146,23 @@ def validate(
     ]
     warnings = [w.message for w in result.warnings]
     return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+
+
+def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] | None = None) -> list[str]:
+    """Why a camera's figures (a ``validation.json`` camera entry) say it moved; ``correction`` (degrees, mm) in
+    place of the entry's own."""
+    rotation_deg, translation_mm = correction or (entry["correction_rotation_deg"], entry["correction_translation_mm"])
+    reasons = []
+    # What the data cannot pin down (the solved graph's 3σ) is no evidence of a move.
+    if rotation_deg > max(tol.rotation_deg, 3 * entry.get("sigma_rotation_deg", 0.0)):
+        reasons.append(f"rotated by {rotation_deg:.2f}°")
+    if translation_mm > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
+        reasons.append(f"shifted by {translation_mm:.1f} mm")
+    if "floor_tilt_deg" in entry and abs(entry["floor_tilt_deg"]) > tol.tilt_deg:
+        reasons.append(f"floor tilted by {entry['floor_tilt_deg']:.2f}°")
+    if "floor_height_mm" in entry and abs(entry["floor_height_mm"]) > tol.height_mm:
+        reasons.append(f"floor off by {entry['floor_height_mm']:.1f} mm")
+    return reasons
 
 
 def _unresolved(entry: dict, tol: Tolerances) -> str | None:

@@ -220,6 +220,7 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
         (["refine", "{path}", "-o", "{dir}/out", "--export-mcap", "{dir}/afile/x.mcap"], ["x.mcap", "afile", "not a directory"]),
         (["refine", "{path}", "-o", "{dir}/out", "--colmap-model", "{dir}/nosuch"], ["nosuch", "COLMAP model directory not found"]),
         (["refine", "{path}", "-o", "{dir}/afile/out"], ["afile", "not a directory", "--output"]),
+        (["refine", "{path}", "-o", "{dir}/dangling"], ["dangling", "symbolic link to nothing"]),
         (["refine", "{path}", "-o", "{dir}/out", "--config", "{dir}"], ["is a directory", "JSON"]),
         (["refine", "{path}", "-o", "{dir}/out", "--config", "{dir}/latin1.json"], ["latin1.json", "not a text (UTF-8) file"]),
         (["validate", "{path}", "--calibration", "{dir}/cal.json", "-o", "{dir}/afile"], ["afile", "not a directory"]),
@@ -230,6 +231,7 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
 )
 def test_bad_options_are_one_line_and_exit_2(rig_files, tmp_path, capsys, args, expected):
     (tmp_path / "afile").write_text("")
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
     (tmp_path / "latin1.json").write_bytes('{"icp": {"é": 1}}'.encode("latin-1"))
     (tmp_path / "cal.json").write_text('{"format": "rigcal.calibration", "version": 1, "sensors": {"cam0": {"world_from_sensor": '
                                        '[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}}')
@@ -282,6 +284,9 @@ def test_no_output_is_written_over_an_input(rig_files, tmp_path, capsys):
     before = init.read_text()
     code, out, err = run(["refine", path, "--init", init, "-o", tmp_path / "prev"], capsys)
     assert code == 2 and "would overwrite the --init file" in err and init.read_text() == before
+    # Nor may the export be one of the set written into -o.
+    code, out, err = run(["refine", path, "-o", tmp_path / "out2", "--export-mcap", tmp_path / "out2" / "calibration.json"], capsys)
+    assert code == 2 and "is one of the files written into" in err and not (tmp_path / "out2").exists()
     checked = init.rename(tmp_path / "prev" / "validation.json")
     code, out, err = run(["validate", path, "--calibration", checked, "-o", tmp_path / "prev"], capsys)
     assert code == 2 and "would overwrite the --calibration file" in err and checked.read_text() == before

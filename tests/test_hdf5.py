@@ -150,3 +150,26 @@ def test_a_camera_with_no_valid_depth_is_a_warning_not_the_end(tmp_path):
     np.testing.assert_array_equal(result.rig.world_from_camera["cam2"], dataset.rig.world_from_camera["cam2"])
     assert "no_floor" in result.flags["cam2"] and any("cam2" in r.failed for r in result.reports)
     assert result.correction("cam1")[0] > 0  # the others were calibrated
+
+
+def test_a_reference_or_a_rig_without_depth_is_said_so(tmp_path):
+    """Every pose is relative to the reference: without its depth nothing can be tied to it (the run ended "OK" with
+    every other camera unconnected). With no depth at all, the line says that, not "no usable floor"."""
+    import rigcal
+    from rigcal.errors import CalibrationError
+    from rigcal.synth import SynthConfig, generate, write_scene
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=2, seed=3))
+    path = write_scene(scene, tmp_path)["depth"]
+    with h5py.File(path, "r+") as f:
+        f["cameras/cam0/pooled_depth"][...] = np.nan
+        del f["cameras/cam0/raw_frames"]
+    with pytest.raises(InputError, match=r"camera 'cam0'.*reference camera has no valid depth.*--reference \(cam1, cam2, cam3\)"):
+        rigcal.refine(path)
+    assert rigcal.refine(path, stage="ground", reference="cam1").rig.reference == "cam1"
+    with h5py.File(path, "r+") as f:
+        for name in ("cam1", "cam2", "cam3"):
+            f[f"cameras/{name}/pooled_depth"][...] = 0.0
+            del f[f"cameras/{name}/raw_frames"]
+    with pytest.raises(CalibrationError, match="no camera has valid depth"):
+        rigcal.refine(path)

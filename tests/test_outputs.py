@@ -258,3 +258,54 @@ def test_a_truncated_images_bin_is_one_line_not_a_hang(tmp_path, make_rig, cut):
     images.write_bytes(images.read_bytes()[:cut])
     with pytest.raises(InputError, match=r"images\.bin.*truncated or damaged"):
         read_colmap_model(model)
+
+
+def test_a_set_whose_file_cannot_be_replaced_keeps_the_earlier_set(tmp_path, monkeypatch):
+    """A target that is a directory is found before any rename; a rename failing half-way puts the others back."""
+    import os
+
+    from rigcal.io.atomic import write_texts
+
+    names = [tmp_path / n for n in ("a.json", "b.json", "c.html")]
+    write_texts({p: "old" for p in names[:2]})
+    names[2].mkdir()
+    with pytest.raises(InputError, match=r"c\.html.*Is a directory"):
+        write_texts({p: "new" for p in names})
+    assert [p.read_text() for p in names[:2]] == ["old", "old"]
+    names[2].rmdir()
+    write_texts({p: "old" for p in names})
+    real = os.replace
+
+    def second_fails(src, dst):
+        if str(dst) == str(names[1]) and ".tmp" in str(src):
+            raise OSError(28, "No space left on device", str(src), None, str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", second_fails)
+    with pytest.raises(InputError, match=r"b\.json.*No space left"):
+        write_texts({p: "new" for p in names})
+    assert [p.read_text() for p in names] == ["old"] * 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.json", "c.html"]
+
+
+def test_a_colmap_model_that_cannot_be_updated_is_restored(tmp_path, make_rig, monkeypatch):
+    import os
+
+    import rigcal.io.colmap
+
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    before = {p.name: p.read_bytes() for p in model.iterdir()}
+    calls = []
+    real = os.replace
+
+    def third_fails(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(rigcal.io.colmap.os, "replace", third_fails)
+    with pytest.raises(InputError, match="could not be updated.*restored from"):
+        update_colmap_model(model, rig)
+    assert {p.name: p.read_bytes() for p in model.iterdir() if p.is_file()} == before

@@ -79,7 +79,11 @@ def test_replay_names_a_knocked_reference_camera(scene, tmp_path):
     truth = tmp_path / "truth.json"
     truth.write_text(json.dumps(truth_json(scene)))
     assert main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-o", str(tmp_path), "-q"]) == 1
-    assert "cam0" in json.loads((tmp_path / "validation.json").read_text())["moved"]
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert list(doc["moved"]) == ["cam0"] and "the reference moved" in doc["moved"]["cam0"]["why"][0]  # and no other
+    # By how much: the others' common turn and shift (the knock was 1° of yaw and 20 mm); they were "shifted by 34 mm".
+    assert doc["moved"]["cam0"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)
+    assert doc["moved"]["cam0"]["translation_mm"] == pytest.approx(20.0, abs=6.0)
 
 
 def test_a_camera_the_data_cannot_check_does_not_hold(files, tmp_path, capsys):
@@ -238,3 +242,58 @@ def test_a_camera_the_data_pins_down_too_loosely_is_not_said_to_hold(tmp_path, c
     assert code == 1 and doc["verdict"] == "unchecked" and doc["moved"] == []
     assert doc["unchecked"] and "cam0" not in doc["unchecked"]
     assert all(doc["cameras"][n]["holds"] is None and "too loosely pinned down" in doc["cameras"][n]["why"][0] for n in doc["unchecked"])
+
+
+def test_a_replay_window_no_camera_can_calibrate_is_skipped(tmp_path):
+    """The first half of the recording has no valid depth from any camera: that window is skipped with a warning (it
+    aborted the whole replay with exit 3 once a camera without depth stopped being an error)."""
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=4, seed=1))
+    for raw in scene.raw_frames.values():
+        raw["depth_map"][:2] = 0.0
+    rec = tmp_path / "dark_start.mcap"
+    write_scene_mcap(scene, rec)
+    replay = replay_validate(rec, Calibration(scene.truth.reference, dict(scene.truth.world_from_camera)), windows=2)
+    assert len(replay.windows) == 1 and any("cannot be checked and is skipped" in w and "no camera has valid depth" in w
+                                            for w in replay.warnings)
+
+
+def test_a_window_length_that_makes_too_many_windows_is_refused(tmp_path):
+    from rigcal.errors import InputError
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    scene = generate(SynthConfig(scene="furnished", width=160, height=90, frames=2, seed=1))
+    rec = tmp_path / "r.mcap"
+    write_scene_mcap(scene, rec)
+    with pytest.raises(InputError, match="--window-s.*windows"):
+        replay_validate(rec, Calibration("cam0", dict(scene.truth.world_from_camera)), window_s=1e-12)
+
+
+def test_a_knocked_reference_does_not_name_the_others_it_turned():
+    """The reference turned by 1°: the others turn about its centre with it, the far ones by a long lever arm
+    (640×360: cam2 and cam3 were named moved, "shifted by 114 mm"). With the common turn taken out they hold."""
+    from types import SimpleNamespace
+
+    from rigcal import poses
+    from rigcal.replay import _first_seen, _moved_since_first
+    from rigcal.validate import Tolerances
+
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before = {n: poses.make_pose(np.eye(3), c) for n, c in centres.items()}
+    turn = poses.so3_exp([0, np.radians(-1.0), 0])
+    after = {n: before[n] if n == "cam0" else poses.make_pose(turn, np.array(centres["cam0"]) + turn @ (np.array(c) - centres["cam0"]))
+             for n, c in centres.items()}
+
+    def check(refined):
+        return SimpleNamespace(refined=refined, unchecked=[],
+                               cameras={n: {"sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0]} for n in refined})
+
+    first = {n: _first_seen(check(before), n, 0.0) for n in centres}
+    moved = _moved_since_first(first, check(after), Tolerances(), "cam0")
+    assert [n for n, c in moved.items() if c.moved] == ["cam0"], {n: c.change.round(1) for n, c in moved.items()}
+    # A camera knocked on top of the reference's turn is still named.
+    after["cam2"] = poses.make_pose(poses.so3_exp([0, np.radians(1.0), 0]) @ after["cam2"][:3, :3], after["cam2"][:3, 3] + [0.02, 0, 0])
+    assert [n for n, c in _moved_since_first(first, check(after), Tolerances(), "cam0").items() if c.moved] == ["cam0", "cam2"]

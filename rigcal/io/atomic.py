@@ -31,21 +31,50 @@ def atomic_paths(paths: list[str | Path]) -> Iterator[list[Path]]:
     try:
         for path in paths:
             current = path
+            if path.is_dir():
+                raise IsADirectoryError(21, "Is a directory")
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             os.close(fd)
-            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give results the usual permissions
             temporaries.append(Path(tmp))
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give results the usual permissions
         yield list(temporaries)
-        for tmp, path in zip(temporaries, paths):
-            current = path
-            os.replace(tmp, path)
+        _replace_all(temporaries, paths)
     except OSError as exc:
-        raise InputError(f"cannot be written ({exc.strerror or exc})", file=current) from None
+        failed = next((p for p in paths if str(p) in (exc.filename, exc.filename2)), current)  # os.replace names it
+        raise InputError(f"cannot be written ({exc.strerror or exc})", file=failed) from None
     finally:
         for tmp in temporaries:
             if tmp.exists():
                 tmp.unlink()
+
+
+def _replace_all(temporaries: list[Path], paths: list[Path]) -> None:
+    """Rename every temporary over its path; if one cannot be, put back what the others replaced (raises it)."""
+    if len(paths) == 1:
+        os.replace(temporaries[0], paths[0])
+        return
+    kept: list[tuple[Path, Path | None]] = []  # (path, its earlier file moved aside, or None: there was none)
+    try:
+        for tmp, path in zip(temporaries, paths):
+            aside = None
+            if path.exists():
+                aside = path.with_name(f".{path.name}.{os.getpid()}.old")
+                os.replace(path, aside)
+            kept.append((path, aside))
+            os.replace(tmp, path)
+    except OSError:
+        for path, aside in reversed(kept):
+            with contextlib.suppress(OSError):
+                if aside is not None:
+                    os.replace(aside, path)
+                elif path.exists():
+                    path.unlink()
+        raise
+    for _, aside in kept:
+        if aside is not None:
+            with contextlib.suppress(OSError):
+                aside.unlink()
 
 
 def _umask() -> int:

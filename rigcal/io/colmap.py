@@ -9,6 +9,7 @@ this JSON, so it is written here and checked with ``pycolmap.read_rig_config``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import mmap
 import os
@@ -16,7 +17,6 @@ import shutil
 import struct
 import tempfile
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,7 +118,7 @@ def _check_images_bin(path: Path) -> None:
     pycolmap's reader ran on with memory growing until it was killed (5 runs in 6)."""
     if not path.is_file():
         return
-    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if path.stat().st_size else nullcontext(b"") as data:
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if path.stat().st_size else contextlib.nullcontext(b"") as data:
         size = len(data)
 
         def damaged(what: str) -> InputError:
@@ -188,12 +188,19 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     (default: inside the model directory) before the new model replaces them file by file.
     Returns what was changed."""
     model_dir = update.model.model_dir
-    backup = _new_backup_dir(Path(backup_root or model_dir))
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
-    for p in originals:
-        shutil.copy2(p, backup / p.name)
-    staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
+    backup = None
     try:
+        backup = _new_backup_dir(Path(backup_root or model_dir))
+        for p in originals:
+            shutil.copy2(p, backup / p.name)
+    except OSError as exc:
+        if backup is not None:
+            shutil.rmtree(backup, ignore_errors=True)
+        raise InputError(f"could not be backed up ({exc.strerror or exc}); it was not changed", file=model_dir) from None
+    staging = None
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=".rigcal-", dir=model_dir))
         # Each format the model is kept in: a directory holding both must not end up with two different models.
         if any(p.suffix == ".txt" for p in originals):
             update.model.reconstruction.write_text(str(staging))
@@ -201,8 +208,14 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
             update.model.reconstruction.write_binary(str(staging))
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
+    except OSError as exc:
+        for p in originals:  # some files may be new already: the model as it was, from the backup
+            with contextlib.suppress(OSError):
+                shutil.copy2(backup / p.name, p)
+        raise InputError(f"could not be updated ({exc.strerror or exc}); its files were restored from {backup}", file=model_dir) from None
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
     return {"backup": str(backup), "sensors": update.sensors}
 
 
