@@ -303,17 +303,22 @@ def accuracy_svg(cases: list[Case], width: int = 760) -> str:
     return "".join(parts)
 
 
-def render_validation(rows: list[dict]) -> list[str]:
+def render_validation(rows: list[dict], vga: list[dict] | None = None) -> list[str]:
     if not rows:
         return []
     knocked = [r for r in rows if r["knocked"]]
     clean = [r for r in rows if not r["knocked"]]
+    below = []
+    if vga:
+        vk, vc = [r for r in vga if r["knocked"]], [r for r in vga if not r["knocked"]]
+        below = [f"- the same sweep at 672×376 (the ZED's VGA mode): knocked camera named correctly **{sum(r['correct'] for r in vk)} of "
+                 f"{len(vk)}**, clean recordings passed **{sum(r['correct'] for r in vc)} of {len(vc)}**"]
     lines = ["", "## Replay validation (`rigcal validate rec.mcap`)", "",
              "ROS 2 recordings of every scene kind (HD720, 6 frames), clean or with one camera knocked by 1° of yaw and",
              "2 cm half-way through, replayed in 2 windows against the true calibration (`bench/validation.py`).", "",
              f"- knocked camera named correctly: **{sum(r['correct'] for r in knocked)} of {len(knocked)}**",
              f"- clean recordings passed (no false alarm): **{sum(r['correct'] for r in clean)} of {len(clean)}**",
-             f"- time per replay: {min(r['seconds'] for r in rows):.0f}–{max(r['seconds'] for r in rows):.0f} s", "",
+             f"- time per replay: {min(r['seconds'] for r in rows):.0f}–{max(r['seconds'] for r in rows):.0f} s", *below, "",
              "| scene | seed | recording | knocked | reported moved | correct |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['scene']} | {r['seed']} | {r['recording']} | {r['knocked'] or '–'} | {', '.join(r['moved']) or '–'} | {'yes' if r['correct'] else '**no**'} |" for r in rows]
     return lines
@@ -332,7 +337,8 @@ def render_long_replay(long: dict | None) -> list[str]:
 
 
 def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None,
-           reran: list[str] | None = None, ended_index: float | None = None, long_replay: dict | None = None) -> str:
+           reran: list[str] | None = None, ended_index: float | None = None, long_replay: dict | None = None,
+           validation_vga: list[dict] | None = None) -> str:
     import datetime
 
     lines = [
@@ -416,7 +422,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
             else:
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r.get('ground_s'), 2)} | {_f(r['peak_mb'], 0)} | "
                              f"{_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
-    lines += render_validation(validation or [])
+    lines += render_validation(validation or [], validation_vga)
     lines += render_long_replay(long_replay)
     lines += render_uncertainty(cases)
     lines += render_targets(cases)
@@ -668,7 +674,7 @@ def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> 
     """BENCHMARKS.md and its figure, from the cases and the run's records."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"),
-                          results.get("speed_index_end"), results.get("long_replay")))
+                          results.get("speed_index_end"), results.get("long_replay"), results.get("validation_vga")))
     (out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {out}")
 
@@ -736,9 +742,11 @@ def main() -> int:
     import validation
 
     sweep = validation.run(1 if args.quick else 3)
+    print("replay validation sweep at 672×376 …", flush=True)
+    vga = validation.run(1 if args.quick else 3, width=672)
     print("long replay …", flush=True)
     long = validation.long_replay(12 if args.quick else 40)
-    results = {"validation": sweep, "long_replay": long, "speed_index": started_index, "speed_index_end": speed_index()}
+    results = {"validation": sweep, "validation_vga": vga, "long_replay": long, "speed_index": started_index, "speed_index_end": speed_index()}
     save_results(args.work, cases, results)
     write_document(args.out, cases, args.quick, results)
     return 0

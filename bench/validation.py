@@ -26,12 +26,13 @@ from rigcal.synth import SynthConfig, generate, truth_json
 SCENES = ("furnished", "bare", "corridor")
 
 
-def run(seeds: int) -> list[dict]:
+def run(seeds: int, width: int = 1280) -> list[dict]:
+    """The sweep at ``width`` pixels (16:9): HD720 by default; 672 is the ZED's VGA mode."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for scene_name in SCENES:
             for seed in range(seeds):
-                scene = generate(SynthConfig(scene=scene_name, seed=seed, frames=6))
+                scene = generate(SynthConfig(scene=scene_name, seed=seed, frames=6, width=width, height=round(width * 9 / 16)))
                 truth = Calibration(scene.truth.reference, dict(scene.truth.world_from_camera))
                 knocked = scene.truth.names[1 + seed % (len(scene.truth.names) - 1)]
                 for label, knock in (("clean", None), ("knocked", knocked)):
