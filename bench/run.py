@@ -311,8 +311,9 @@ def render_validation(rows: list[dict], vga: list[dict] | None = None) -> list[s
     below = []
     if vga:
         vk, vc = [r for r in vga if r["knocked"]], [r for r in vga if not r["knocked"]]
-        below = [f"- the same sweep at 672×376 (the ZED's VGA mode): knocked camera named correctly **{sum(r['correct'] for r in vk)} of "
-                 f"{len(vk)}**, clean recordings passed **{sum(r['correct'] for r in vc)} of {len(vc)}**"]
+        below = [f"- the same sweep at 672×378 (about the ZED's VGA mode, 672×376): knocked camera named correctly "
+                 f"**{sum(r['correct'] for r in vk)} of {len(vk)}**, clean recordings passed **{sum(r['correct'] for r in vc)} of {len(vc)}**"
+                 + "".join(f"; missed: {r['scene']} seed {r['seed']}, {r['knocked']}" for r in vk if not r["correct"])]
     lines = ["", "## Replay validation (`rigcal validate rec.mcap`)", "",
              "ROS 2 recordings of every scene kind (HD720, 6 frames), clean or with one camera knocked by 1° of yaw and",
              "2 cm half-way through, replayed in 2 windows against the true calibration (`bench/validation.py`).", "",
@@ -640,7 +641,9 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  whole process at 3.6 s at most), not at b7ce880 (1.32, up to 6.4 s) and not at e868ed0 (0.69–0.78, up to",
               "  5.4 s, the bare room from 3°/10 cm): that day the recipe too took 16.7 s on the bare room against 10.1 s at",
               "  5ac62c6, and 5a57a80's code timed back to back with e868ed0's took the same (2.57–2.92 s against 2.57–2.69 s",
-              "  of compute on the furnished room), so the machine was slower than its index says, not the code."]
+              "  of compute on the furnished room), so the machine was slower than its index says, not the code. Nor at",
+              "  fd2fc04 (1.24–1.32, up to 6.8 s): the machine was 1.7× slower by the index, the recipe took 21.3 s on the bare",
+              "  room, and every accuracy figure is the same as at e868ed0."]
     return lines
 
 

@@ -59,9 +59,7 @@ class RefineResult:
 
     def correction(self, name: str) -> tuple[float, float]:
         """How far a camera moved from its initial pose: rotation (degrees), camera centre (millimetres)."""
-        before, after = self.initial_rig.world_from_camera[name], self.rig.world_from_camera[name]
-        delta = poses.invert(before) @ after
-        return poses.rotation_angle_deg(delta[:3, :3]), 1000.0 * float(np.linalg.norm(after[:3, 3] - before[:3, 3]))
+        return poses.motion(self.initial_rig.world_from_camera[name], self.rig.world_from_camera[name])
 
     def band_points(self, name: str, rig: Rig | None = None, max_points: int | None = None) -> np.ndarray:
         """World points of a camera's near-floor band (``BAND_Y``) under ``rig`` (default: the refined rig).

@@ -191,6 +191,12 @@ def rotation_angle_deg(rotation: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(so3_log(rotation))))
 
 
+def motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+    """How far a camera moved from pose ``before`` to ``after``: its turn (degrees) and its centre's displacement
+    (millimetres), not the translation of ``after · before⁻¹`` (which adds the turn's lever arm about the origin)."""
+    return rotation_angle_deg(before[:3, :3].T @ after[:3, :3]), 1000.0 * float(np.linalg.norm(after[:3, 3] - before[:3, 3]))
+
+
 def up_in_camera(world_from_cam: np.ndarray) -> np.ndarray:
     """World +Y expressed in the camera frame: what gravity alignment fixes."""
     return world_from_cam[:3, :3].T @ UP

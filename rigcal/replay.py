@@ -126,8 +126,7 @@ def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.
     for name, entry in check.cameras.items():
         if name == calibration.reference or name in check.unchecked or entry.get("holds") is None:
             continue
-        before, after = calibration.world_from_sensor[name], undo @ check.refined[name]
-        left = (poses.rotation_angle_deg(after[:3, :3] @ before[:3, :3].T), 1000.0 * float(np.linalg.norm(after[:3, 3] - before[:3, 3])))
+        left = poses.motion(calibration.world_from_sensor[name], undo @ check.refined[name])
         entry["correction_without_reference_move"] = {"rotation_deg": round(left[0], 4), "translation_mm": round(left[1], 2)}
         entry["why"] = moved_reasons(entry, tol, left)
         entry["holds"] = not entry["why"]

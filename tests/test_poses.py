@@ -2,6 +2,7 @@
 
 import numpy as np
 import pycolmap
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -119,3 +120,14 @@ def test_axis_errors_read_back_a_perturbation_about_the_camera_centre(world_shif
     errors = axis_errors(estimate, truth)
     np.testing.assert_allclose(errors["cam"], np.r_[np.degrees(r), 1000.0 * t], atol=1e-6)
     np.testing.assert_allclose(errors["ref"], 0.0, atol=1e-6)
+
+
+@given(rigid(), rotvec, vec3)
+def test_motion_is_the_turn_and_the_centre_displacement(before, w, shift):
+    """A camera turned by |w| about its own centre and moved by ``shift``: motion says exactly that, wherever it
+    stands (no lever arm about the world origin), and the same backwards."""
+    turned = poses.make_pose(poses.so3_exp(w) @ before[:3, :3], before[:3, 3] + shift)
+    rotation_deg, translation_mm = poses.motion(before, turned)
+    assert rotation_deg == pytest.approx(np.degrees(np.linalg.norm(w)), abs=1e-6)
+    assert translation_mm == pytest.approx(1000.0 * np.linalg.norm(shift), abs=1e-6)
+    assert poses.motion(turned, before) == pytest.approx((rotation_deg, translation_mm), abs=1e-6)

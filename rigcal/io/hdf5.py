@@ -218,7 +218,6 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
     return Dataset(rig, observations, path, {n: p is not None for n, p in initial.items()}, warnings)
 
 
-
 def write_depth_file(
     path: str | Path,
     rig: Rig,

@@ -196,7 +196,7 @@ class Pass:
     def _seen_enough(self, chunk: Record) -> Stand | None:
         """describe_mcap's pass: a chunk all of whose channels it has looked at as much as it looks (one decoded
         message of an image or info topic, 2000 transforms) is counted from its index instead of read: a
-        recording's first chunks describe it (4 HD720 cameras, 1.4 GB: 480 chunks read -> 6)."""
+        recording's first chunks describe it (4 HD720 cameras, 1.4 GB: 480 chunks read -> 8)."""
         index = self.box.chunk_messages(chunk)
         if not index:
             return None
