@@ -365,7 +365,8 @@ def inspect(
         from .io.mcap.reader import DECIMATED
 
         info = _describe_recording(input, world_frame, read_all)
-        frames = {c["name"]: c["frames"] for c in info["cameras"]}  # the whole recording's, from its index
+        counts = {t["topic"]: t["count"] for t in info["topics"]}  # the whole recording's, from its index
+        frames = {c["name"]: c["frames"] for c in info["cameras"]}
         start, end = _inspect_window(info["duration_s"] or 0.0)
         read_options = {"world_frame": world_frame, "require_tf": False, "start": start, "end": end, "max_frames": INSPECT_FRAMES}
         span = f"; valid and depth range: up to {INSPECT_FRAMES} frames pooled" + ("" if start is None else f" from {start:.1f}–{end:.1f} s")
@@ -374,8 +375,12 @@ def inspect(
     except InputError:
         if read_options.get("start") is None:
             raise
-        read_options.update(start=None, end=None)  # nothing usable in that window: the whole recording, then
+        dataset = None
+    if read_options.get("start") is not None and (dataset is None or any(n not in dataset.rig.sensors for n in frames)):
+        read_options.update(start=None, end=None)  # a camera without depth in that window: the whole recording, then
         dataset, span = read_dataset(input, **read_options), f"; valid and depth range: up to {INSPECT_FRAMES} frames pooled"
+    if frames:  # the frames of the depth topic the reader chose, where a camera has several
+        frames.update({n: counts.get(t, frames.get(n)) for n, t in dataset.meta.get("mcap", {}).get("depth_topics", {}).items()})
     table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s){span}")
     for col in ("camera", "size", "fx", "valid", "depth range (m)", "frames", "initial extrinsic"):
         table.add_column(col, justify="left" if col == "camera" else "right")
@@ -395,7 +400,7 @@ def inspect(
         )
     out.print(table)
     if missing := [n for n in frames if n not in dataset.rig.sensors]:
-        out.print(f"[yellow]camera(s) without depth frames in that window: {', '.join(missing)}[/yellow]")
+        out.print(f"[yellow]camera(s) the reader could not use: {', '.join(missing)} (see the warnings)[/yellow]")
     for message in dataset.warnings:
         if frames and DECIMATED in message:
             continue  # inspect pools a few frames on purpose

@@ -138,7 +138,7 @@ def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, d
     for name in dict.fromkeys([*chain, *config]):
         given = config.get(name, {})
         if isinstance(given, stages[name].Config):
-            given = given.model_dump()  # a stage's own Config object, checked again like a dict
+            given = given.model_dump(by_alias=True)  # a stage's own Config object, checked again like a dict
         try:
             validated = stages[name].Config.model_validate(given)
         except ValidationError as exc:

@@ -100,17 +100,19 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
 
     moved = judged(change)
     if reference in change:
-        others = {m: c for m, c in change.items() if m != reference}
-        turned = _common_turn(others, {m: floor + tol.change_sigma_share * sigma[m] for m in others}, blind)
+        # The cameras first checked with the reference (one first checked later may have been seen only after the
+        # reference moved: its change does not carry the move, and it keeps the judgement of its own change).
+        along = {m: c for m, c in change.items() if m != reference and first[m].start_s <= first[reference].start_s}
+        turned = _common_turn(along, {m: floor + tol.change_sigma_share * sigma[m] for m in along}, blind)
         if turned is not None:
             # The others moved with the reference: each is judged on what is left with the reference's move taken
             # out (their common turn about its centre, then their common shift), else the far ones' lever arm named
             # them moved too (640×360, a 1° / 2 cm knock of the reference: cam2 and cam3 "shifted by 114 mm").
             centre = now.refined[reference][:3, 3]
             undo = _turn_about(poses.so3_exp(-np.radians(turned)), centre)
-            shift = np.median([(undo @ now.refined[m])[:3, 3] - first[m].pose[:3, 3] for m in others], axis=0)
+            shift = np.median([(undo @ now.refined[m])[:3, 3] - first[m].pose[:3, 3] for m in along], axis=0)
             undo[:3, 3] -= shift
-            moved.update(judged({m: _change(first[m].pose, undo @ now.refined[m]) for m in others}))
+            moved.update(judged({m: _change(first[m].pose, undo @ now.refined[m]) for m in along}))
             axis = int(np.argmax(np.abs(turned)))
             moved[reference] = Change(
                 True, np.r_[-turned, -1000.0 * shift],

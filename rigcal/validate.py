@@ -103,6 +103,9 @@ def validate(
             f"reference camera '{calibration.reference}' is not in the data (it has {', '.join(dataset.rig.names)})",
             file=calibration.source, field="reference",
         )
+    if not dataset.observations[calibration.reference].valid.any():
+        raise InputError(f"the calibration's reference camera '{calibration.reference}' has no valid depth in this data: "
+                         "every pose is relative to it, so nothing can be checked", file=dataset.source, camera=calibration.reference)
     result = refine(dataset, stage=stage, init=calibration, reference=calibration.reference, progress=progress)
     ground = next((r for r in result.reports if r.name == "ground"), None)
     icp = next((r for r in result.reports if r.name == "icp"), None)

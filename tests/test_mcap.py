@@ -961,3 +961,18 @@ def test_inspect_pools_a_few_frames_from_the_middle_and_counts_them_all(ros2_fil
     out = " ".join(capsys.readouterr().out.split())  # rich wraps the title
     assert "up to 1 frames pooled from" in out and "spread evenly" not in out
     assert out.count("│ 4 │") >= 3  # every camera's 4 frames in the recording, not the 1 pooled
+
+
+def test_inspect_lists_a_camera_without_frames_in_the_middle_second(ros2_file, tmp_path, monkeypatch, capsys):
+    """cam1 records only the first quarter: the middle window has none of its frames, and inspect left it out."""
+    import rigcal.cli
+    from conftest import filter_mcap, message_span
+    from rigcal.cli import main
+
+    start, end = message_span(ros2_file[0])
+    early = tmp_path / "early_cam1.mcap"
+    filter_mcap(ros2_file[0], early, lambda topic, t: not (topic.startswith("/cam1/") and "depth" in topic and t > start + (end - start) / 4))
+    monkeypatch.setattr(rigcal.cli, "INSPECT_SECONDS", 0.05)
+    assert main(["inspect", str(early)]) == 0
+    out = capsys.readouterr().out
+    assert "3 camera(s)" in out and "cam1" in out.split("3 camera(s)")[1]

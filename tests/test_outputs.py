@@ -309,3 +309,17 @@ def test_a_colmap_model_that_cannot_be_updated_is_restored(tmp_path, make_rig, m
     with pytest.raises(InputError, match="could not be updated.*restored from"):
         update_colmap_model(model, rig)
     assert {p.name: p.read_bytes() for p in model.iterdir() if p.is_file()} == before
+
+
+def test_a_colmap_model_is_not_touched_without_room_to_back_it_up_and_rewrite_it(tmp_path, make_rig, monkeypatch):
+    """pycolmap's writer leaves files cut short on a full disk and says nothing: a model was replaced by them, exit 0."""
+    import shutil
+    from collections import namedtuple
+
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    before = {p.name: p.read_bytes() for p in model.iterdir()}
+    monkeypatch.setattr(shutil, "disk_usage", lambda where: namedtuple("usage", "total used free")(10**9, 10**9 - 1000, 1000))
+    with pytest.raises(InputError, match="not enough free space.*it was not changed"):
+        update_colmap_model(model, rig)
+    assert {p.name: p.read_bytes() for p in model.iterdir()} == before

@@ -191,3 +191,24 @@ def test_a_flow_can_pass_its_own_stage_and_config_objects(make_rig):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="lift", stages={"ground": Lift})
     with pytest.raises(InputError, match="no name"):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="lift", stages={"lift": object})
+
+
+def test_a_config_object_with_aliases_reaches_its_stage(make_rig):
+    from pydantic import BaseModel, ConfigDict, Field
+
+    from rigcal.stages import StageReport
+
+    class Probe:
+        name, requires, summary = "probe", (), "records its config"
+
+        class Config(BaseModel):
+            model_config = ConfigDict(extra="forbid")
+            threshold_m: float = Field(0.1, alias="threshold")
+
+        def run(self, ctx, config):
+            return StageReport("probe", summary={"threshold_m": config.threshold_m})
+
+    rig, observations, _ = make_rig(2)
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="probe", stages={"probe": Probe},
+                           config={"probe": Probe.Config(threshold=0.5)})
+    assert result.reports[0].summary == {"threshold_m": 0.5}

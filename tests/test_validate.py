@@ -256,7 +256,7 @@ def test_a_replay_window_no_camera_can_calibrate_is_skipped(tmp_path):
     rec = tmp_path / "dark_start.mcap"
     write_scene_mcap(scene, rec)
     replay = replay_validate(rec, Calibration(scene.truth.reference, dict(scene.truth.world_from_camera)), windows=2)
-    assert len(replay.windows) == 1 and any("cannot be checked and is skipped" in w and "no camera has valid depth" in w
+    assert len(replay.windows) == 1 and any("cannot be checked and is skipped" in w and "has no valid depth" in w
                                             for w in replay.warnings)
 
 
@@ -297,3 +297,39 @@ def test_a_knocked_reference_does_not_name_the_others_it_turned():
     # A camera knocked on top of the reference's turn is still named.
     after["cam2"] = poses.make_pose(poses.so3_exp([0, np.radians(1.0), 0]) @ after["cam2"][:3, :3], after["cam2"][:3, 3] + [0.02, 0, 0])
     assert [n for n, c in _moved_since_first(first, check(after), Tolerances(), "cam0").items() if c.moved] == ["cam0", "cam2"]
+
+
+def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_change():
+    """cam3 has frames only after the reference was knocked: its change since its own first window carries no
+    move of the reference, so taking that move out of it named cam3 moved ("1.30° / 67.8 mm")."""
+    from types import SimpleNamespace
+
+    from rigcal import poses
+    from rigcal.replay import FirstSeen, _moved_since_first
+    from rigcal.validate import Tolerances
+
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before = {n: poses.make_pose(np.eye(3), c) for n, c in centres.items()}
+    turn = poses.so3_exp([0, np.radians(-1.0), 0])
+    after = {n: before[n] if n == "cam0" else poses.make_pose(turn, np.array(centres["cam0"]) + turn @ (np.array(c) - centres["cam0"]))
+             for n, c in centres.items()}
+    sigma = np.array([0.07, 0.2, 0.07, 10.0, 6.0, 10.0])
+    first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
+    first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)  # seen first after the knock
+    now = SimpleNamespace(refined=after, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in centres})
+    assert [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved] == ["cam0"]
+
+
+def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, tmp_path):
+    """validate has no --reference: the line names the calibration's reference, not an option it does not have."""
+    from rigcal.errors import InputError
+    from rigcal.io import read_dataset
+    from rigcal.io.calibration import Calibration
+    from rigcal.validate import validate
+
+    path, rig, _, _ = rig_files
+    dataset = read_dataset(path)
+    dataset.observations["cam0"].depth[:] = np.nan
+    with pytest.raises(InputError, match="the calibration's reference camera 'cam0' has no valid depth") as info:
+        validate(dataset, Calibration("cam0", dict(rig.world_from_camera)))
+    assert "--reference" not in str(info.value)

@@ -189,6 +189,14 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     Returns what was changed."""
     model_dir = update.model.model_dir
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
+    # pycolmap's writer does not report a full disk (it leaves the files cut short): room for the backup and a
+    # new copy is made sure of first, and the new images.bin checked before it replaces the old one.
+    needed = 2 * sum(p.stat().st_size for p in originals) + (1 << 20)
+    for where in {model_dir, Path(backup_root or model_dir)}:
+        free = shutil.disk_usage(where if where.exists() else where.parent).free
+        if free < needed:
+            raise InputError(f"not enough free space to back up and rewrite the model ({free >> 20} MB free, "
+                             f"{needed >> 20} MB needed); it was not changed", file=where)
     backup = None
     try:
         backup = _new_backup_dir(Path(backup_root or model_dir))
@@ -206,13 +214,15 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
             update.model.reconstruction.write_text(str(staging))
         if any(p.suffix == ".bin" for p in originals) or not originals:
             update.model.reconstruction.write_binary(str(staging))
+        _check_images_bin(staging / "images.bin")
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
-    except OSError as exc:
+    except (OSError, InputError) as exc:
         for p in originals:  # some files may be new already: the model as it was, from the backup
             with contextlib.suppress(OSError):
                 shutil.copy2(backup / p.name, p)
-        raise InputError(f"could not be updated ({exc.strerror or exc}); its files were restored from {backup}", file=model_dir) from None
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise InputError(f"could not be updated ({why}); its files were restored from {backup}", file=model_dir) from None
     finally:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)

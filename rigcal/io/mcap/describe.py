@@ -113,7 +113,7 @@ def describe_mcap(path: str | Path, *, world_frame: str = "map", read_all: bool 
             "start_ns": box.start_ns,
             "end_ns": box.end_ns,
             "duration_s": box.duration_s,
-            "messages": sum(t.count for t in p.topics.values()),  # read, or counted from the index
+            "messages": sum(t.count for t in {id(t): t for t in p.by_channel.values()}.values()),  # read, or counted from the index
             "chunks": {"read": box.chunks_read, "unreadable": box.chunks_bad},
             "topics": topics,
             "cameras": cameras,
