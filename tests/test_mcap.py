@@ -974,5 +974,5 @@ def test_inspect_lists_a_camera_without_frames_in_the_middle_second(ros2_file, t
     filter_mcap(ros2_file[0], early, lambda topic, t: not (topic.startswith("/cam1/") and "depth" in topic and t > start + (end - start) / 4))
     monkeypatch.setattr(rigcal.cli, "INSPECT_SECONDS", 0.05)
     assert main(["inspect", str(early)]) == 0
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps the title where the terminal is narrow
     assert "3 camera(s)" in out and "cam1" in out.split("3 camera(s)")[1]
