@@ -112,14 +112,33 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             undo = _turn_about(poses.so3_exp(-np.radians(turned)), centre)
             shift = np.median([(undo @ now.refined[m])[:3, 3] - first[m].pose[:3, 3] for m in along], axis=0)
             undo[:3, 3] -= shift
-            moved.update(judged({m: _change(first[m].pose, undo @ now.refined[m]) for m in along}))
+            left = {m: _change(first[m].pose, undo @ now.refined[m]) for m in along}
+            moved.update(judged(left) if len(left) > 2 else _judged_as_a_pair(left, floor, sigma, tol))
             axis = int(np.argmax(np.abs(turned)))
             moved[reference] = Change(
                 True, np.r_[-turned, -1000.0 * shift],
                 f"the other cameras all turned by about {turned[axis]:+.2f}° about {ROTATION_AXES[axis]} since "
-                f"{first[reference].start_s:.1f} s: the reference moved", undo,
+                f"{first[reference].start_s:.1f} s: the reference moved"
+                + (" (the mean of two cameras that disagree: how far it moved is uncertain)" if any(moved[m].moved for m in left) else ""),
+                undo,
             )
     return moved
+
+
+def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dict[str, np.ndarray], tol: Tolerances) -> dict[str, Change]:
+    """The reference moved and two other cameras are left: with its move (their mean) taken out, each is the other's
+    mirror, so the median rule's four times the other's change always excused it (the reference and cam2 knocked,
+    cam2 was not named). What two cameras can tell is whether they still disagree: then one of them moved too, and
+    which one is not in the data (either explains it with one camera moved besides the reference), so both are
+    named, saying so."""
+    (a, ca), (b, cb) = left.items()
+    gap = ca - cb
+    if not np.any(np.abs(gap) > floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
+        return {a: Change(False, ca), b: Change(False, cb)}
+    why = (f"with the reference's move taken out, {a} and {b} still differ by {np.linalg.norm(gap[:3]):.2f}° / "
+           f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference the data "
+           "cannot tell which)")
+    return {a: Change(True, ca, why), b: Change(True, cb, why)}
 
 
 def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.ndarray, tol: Tolerances) -> None:

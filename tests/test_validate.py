@@ -272,31 +272,68 @@ def test_a_window_length_that_makes_too_many_windows_is_refused(tmp_path):
         replay_validate(rec, Calibration("cam0", dict(scene.truth.world_from_camera)), window_s=1e-12)
 
 
-def test_a_knocked_reference_does_not_name_the_others_it_turned():
-    """The reference turned by 1°: the others turn about its centre with it, the far ones by a long lever arm
-    (640×360: cam2 and cam3 were named moved, "shifted by 114 mm"). With the common turn taken out they hold."""
-    from types import SimpleNamespace
-
+def _reference_turned(centres: dict[str, list[float]], deg: float = -1.0):
+    """Level cameras at ``centres`` (cam0 the reference), and where the data puts them after cam0 turned by ``-deg``
+    about the vertical: every other camera turned by ``deg`` about cam0's centre."""
     from rigcal import poses
-    from rigcal.replay import _first_seen, _moved_since_first
-    from rigcal.validate import Tolerances
 
-    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
     before = {n: poses.make_pose(np.eye(3), c) for n, c in centres.items()}
-    turn = poses.so3_exp([0, np.radians(-1.0), 0])
+    turn = poses.so3_exp([0, np.radians(deg), 0])
     after = {n: before[n] if n == "cam0" else poses.make_pose(turn, np.array(centres["cam0"]) + turn @ (np.array(c) - centres["cam0"]))
              for n, c in centres.items()}
+    return before, after
+
+
+def _knocked(pose: np.ndarray, deg: float = 1.0, dx: float = 0.02) -> np.ndarray:
+    """``pose`` turned by ``deg`` more about the vertical and moved by ``dx`` along world x."""
+    from rigcal import poses
+
+    return poses.make_pose(poses.so3_exp([0, np.radians(deg), 0]) @ pose[:3, :3], pose[:3, 3] + [dx, 0, 0])
+
+
+def _moved_between(before: dict[str, np.ndarray], after: dict[str, np.ndarray]) -> dict:
+    """``_moved_since_first`` from a window with the cameras at ``before`` to one with them at ``after``."""
+    from types import SimpleNamespace
+
+    from rigcal.replay import _first_seen, _moved_since_first
+    from rigcal.validate import Tolerances
 
     def check(refined):
         return SimpleNamespace(refined=refined, unchecked=[],
                                cameras={n: {"sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0]} for n in refined})
 
-    first = {n: _first_seen(check(before), n, 0.0) for n in centres}
-    moved = _moved_since_first(first, check(after), Tolerances(), "cam0")
+    first = {n: _first_seen(check(before), n, 0.0) for n in before}
+    return _moved_since_first(first, check(after), Tolerances(), "cam0")
+
+
+def test_a_knocked_reference_does_not_name_the_others_it_turned():
+    """The reference turned by 1°: the others turn about its centre with it, the far ones by a long lever arm
+    (640×360: cam2 and cam3 were named moved, "shifted by 114 mm"). With the common turn taken out they hold."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before, after = _reference_turned(centres)
+    moved = _moved_between(before, after)
     assert [n for n, c in moved.items() if c.moved] == ["cam0"], {n: c.change.round(1) for n, c in moved.items()}
     # A camera knocked on top of the reference's turn is still named.
-    after["cam2"] = poses.make_pose(poses.so3_exp([0, np.radians(1.0), 0]) @ after["cam2"][:3, :3], after["cam2"][:3, 3] + [0.02, 0, 0])
-    assert [n for n, c in _moved_since_first(first, check(after), Tolerances(), "cam0").items() if c.moved] == ["cam0", "cam2"]
+    after["cam2"] = _knocked(after["cam2"])
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0", "cam2"]
+
+
+def test_a_camera_knocked_with_the_reference_of_a_three_camera_rig_is_not_missed():
+    """With two cameras besides the reference, the reference's move taken out leaves each the other's mirror, and
+    the rule of four times the others' change excused a camera knocked with it. Which of the two moved the data
+    cannot tell; that one did, it can, and both are named, saying so."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [3.0, 1.5, 0.5], "cam2": [1.0, 1.5, 4.0]}
+    before, after = _reference_turned(centres)
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0"]
+    after["cam2"] = _knocked(after["cam2"], -1.0, 0.02)  # on top of the turn the reference gave it
+    moved = _moved_between(before, after)
+    assert [n for n, c in moved.items() if c.moved] == ["cam0", "cam1", "cam2"]
+    assert "cam1 and cam2 still differ by 1.00° / " in moved["cam2"].why and "cannot tell which" in moved["cam1"].why
+    assert "the mean of two cameras that disagree" in moved["cam0"].why
+    # A wander within the change limit is no move.
+    before, after = _reference_turned(centres)
+    after["cam2"] = _knocked(after["cam2"], -0.1, 0.004)
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0"]
 
 
 def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_change():
@@ -309,10 +346,7 @@ def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_c
     from rigcal.validate import Tolerances
 
     centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
-    before = {n: poses.make_pose(np.eye(3), c) for n, c in centres.items()}
-    turn = poses.so3_exp([0, np.radians(-1.0), 0])
-    after = {n: before[n] if n == "cam0" else poses.make_pose(turn, np.array(centres["cam0"]) + turn @ (np.array(c) - centres["cam0"]))
-             for n, c in centres.items()}
+    before, after = _reference_turned(centres)
     sigma = np.array([0.07, 0.2, 0.07, 10.0, 6.0, 10.0])
     first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
     first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)  # seen first after the knock
