@@ -770,6 +770,18 @@ def test_ground_config_is_strict_and_keeps_its_stride():
             GroundConfig.model_validate(bad)
 
 
+def test_a_list_of_sizes_may_be_a_tuple_but_holds_numbers():
+    """The library's users pass tuples (strict mode refused them: "Input should be a valid list"); the numbers in
+    it are still not coerced from strings or booleans."""
+    from pydantic import ValidationError
+
+    config = IcpConfig.model_validate({"fine": {"levels": (1.5, 1), "max_correspondence": (2.0, 1.5)}, "coarse": {"voxel_sizes": (3.0,)}})
+    assert config.fine.levels == [1.5, 1.0] and config.coarse.voxel_sizes == [3.0]
+    for bad in (["1.5", 1.0], [True], "1.5", [0.0]):
+        with pytest.raises(ValidationError, match="levels"):
+            IcpConfig.model_validate({"fine": {"levels": bad, "max_correspondence": [2.0] * (len(bad) if isinstance(bad, list) else 1)}})
+
+
 @pytest.mark.parametrize("method", ["point_to_plane", "gicp"])
 def test_a_coarse_level_with_next_to_nothing_in_it_is_skipped(noise_free_small, method):
     """Levels of 100 voxels hold a handful of points: small_gicp segfaulted on the empty ones and the

@@ -10,14 +10,15 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # no unknown keys, no NaN or infinite numbers, no "1" for 1 or true for 1.0
 
 
-_Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes
+_Positive = Annotated[float, Strict(), Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes
+_Sizes = Annotated[list[_Positive], Strict(False)]  # a list of sizes: a tuple is taken as one, its numbers still strict
 
 
 class BandConfig(_Strict):
@@ -106,7 +107,7 @@ class CoarseConfig(_Strict):
         description="per-camera translation uncertainty of the initial calibration, metres; also the pose graph's prior on "
         "every camera's horizontal position",
     )
-    voxel_sizes: list[_Positive] = Field(
+    voxel_sizes: _Sizes = Field(
         [0.20, 0.10], min_length=1, description="map voxel sizes of the successive coarse passes, metres (KISS searches the 27 neighbouring voxels)"
     )
     source_voxel_factor: float = Field(0.5, gt=0, description="source points are voxelised at this fraction of the map voxel")
@@ -135,10 +136,10 @@ class FineConfig(_Strict):
     kernel_scale: float | None = Field(
         None, gt=0, description="kernel threshold in robust-scale units (None: 4.685 for Tukey, 1.345 for Huber)"
     )
-    levels: list[_Positive] = Field(
+    levels: _Sizes = Field(
         [1.5, 1.0], min_length=1, description="voxel sizes of the levels, as multiples of band.voxel_size, coarse to fine"
     )
-    max_correspondence: list[_Positive] = Field(
+    max_correspondence: _Sizes = Field(
         [0.10],
         min_length=1,
         description="correspondence gate per level, metres (the last value repeats); a finer gate at the finest level helps "
