@@ -126,8 +126,9 @@ def test_rig_config_loads_in_pycolmap_with_the_right_poses(tmp_path, make_rig):
     np.testing.assert_allclose(poses.matrix_from_quat_wxyz(entry["cam_from_rig_rotation"]), rig.cam_from_rig("cam1")[:3, :3], atol=1e-9)
 
 
-def _colmap_model(directory: Path, names: list[str], text: bool = False) -> Path:
-    """A tiny COLMAP model: one rig (first camera the reference), one frame, one image per camera."""
+def _colmap_model(directory: Path, names: list[str], text: bool = False, points: int = 0) -> Path:
+    """A tiny COLMAP model: one rig (first camera the reference), one frame, one image per camera, and ``points``
+    3-D points each seen by every image."""
     rec = pycolmap.Reconstruction()
     rig = pycolmap.Rig(rig_id=1)
     frame = pycolmap.Frame()
@@ -144,9 +145,15 @@ def _colmap_model(directory: Path, names: list[str], text: bool = False) -> Path
     frame.rig_from_world = pycolmap.Rigid3d()
     rec.add_frame(frame)
     for cid, name in enumerate(names, start=1):
-        image = pycolmap.Image(name=f"{name}/000001.png", camera_id=cid, image_id=cid)
+        image = pycolmap.Image(name=f"{name}/000001.png", camera_id=cid, image_id=cid,
+                               points2D=[pycolmap.Point2D(np.array([1.0 + k, 2.0])) for k in range(points)])
         image.frame_id = 1
         rec.add_image(image)
+    for k in range(points):
+        track = pycolmap.Track()
+        for cid in range(1, len(names) + 1):
+            track.add_element(cid, k)
+        rec.add_point3D(np.array([k, 1.0, 5.0]), track, np.array([10, 20, 30], dtype=np.uint8))
     directory.mkdir(parents=True)
     (rec.write_text if text else rec.write)(str(directory))
     return directory
@@ -258,6 +265,45 @@ def test_a_truncated_images_bin_is_one_line_not_a_hang(tmp_path, make_rig, cut):
     images.write_bytes(images.read_bytes()[:cut])
     with pytest.raises(InputError, match=r"images\.bin.*truncated or damaged"):
         read_colmap_model(model)
+
+
+@pytest.mark.parametrize("cut", [0, 5, 60, 85, 120, 200])  # 5: in the count; 120: in a track's length; 85, 200: in a track
+def test_a_truncated_points3d_bin_is_one_line_not_a_hang(tmp_path, make_rig, cut):
+    """Cut inside its count, pycolmap's reader ran on (killed after 20 s, every time); cut inside a track, it read
+    the file "whole", the missing track elements made up."""
+    from rigcal.io.colmap import read_colmap_model
+
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", rig.names, points=3)
+    points = model / "points3D.bin"
+    points.write_bytes(points.read_bytes()[:cut])
+    with pytest.raises(InputError, match=r"points3D\.bin: is truncated or damaged \((no point count|point \d of 3 cut short)"):
+        read_colmap_model(model)
+
+
+@pytest.mark.parametrize("name, cut", [("cameras", 70), ("rigs", 60), ("frames", 100)])
+def test_a_model_file_cut_short_is_refused_not_read_as_garbage(tmp_path, make_rig, name, cut):
+    """pycolmap reads past the end of a cut-short file without a word (the second camera's parameters, a point's
+    track), and the update wrote that back as the model."""
+    from rigcal.io.colmap import read_colmap_model
+
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", rig.names, points=3)
+    read_colmap_model(model)  # whole: read
+    path = model / f"{name}.bin"
+    path.write_bytes(path.read_bytes()[:cut])
+    with pytest.raises(InputError, match=rf"{name}\.bin: is truncated or damaged \(pycolmap read \d+ bytes' worth from its {cut}\)"):
+        read_colmap_model(model)
+
+
+def test_a_model_from_before_rigs_and_frames_is_read(tmp_path, make_rig):
+    from rigcal.io.colmap import read_colmap_model
+
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", rig.names, points=3)
+    (model / "rigs.bin").unlink()
+    (model / "frames.bin").unlink()
+    assert read_colmap_model(model).reconstruction.num_points3D() == 3
 
 
 def test_a_set_whose_file_cannot_be_replaced_keeps_the_earlier_set(tmp_path, monkeypatch):

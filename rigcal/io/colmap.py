@@ -102,44 +102,90 @@ def read_colmap_model(model_dir: str | Path) -> ColmapModel:
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise InputError("COLMAP model directory not found", file=model_dir)
-    _check_images_bin(model_dir / "images.bin")
+    _check_sized_records(model_dir)
     try:
-        return ColmapModel(model_dir, pycolmap.Reconstruction(str(model_dir)))
+        reconstruction = pycolmap.Reconstruction(str(model_dir))
     except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError
         raise InputError(f"cannot be read as a COLMAP sparse model ({exc})", file=model_dir) from None
+    _check_read_whole(model_dir, reconstruction)
+    return ColmapModel(model_dir, reconstruction)
+
+
+def _check_read_whole(model_dir: Path, reconstruction) -> None:
+    """A binary file cut short is an InputError: pycolmap reads past its end without a word and fills the rest
+    with whatever it finds (a cameras.bin, points3D.bin, rigs.bin or frames.bin cut at any of 151 of 526 places
+    was read "whole"), and the update would then write that back as the model. What pycolmap read, written
+    again, must take as many bytes as each file has (a record is the same size whatever its values; a sound
+    model, also one from before rigs and frames, writes back to its own sizes). Not checked where the copy
+    cannot be written (no room in the temporary directory): the model is then read as before."""
+    files = {p.name: p.stat().st_size for p in model_dir.iterdir() if p.is_file() and p.suffix == ".bin" and p.stem in MODEL_FILES}
+    if not files:
+        return
+    try:
+        with tempfile.TemporaryDirectory(prefix="rigcal-colmap-") as copy:
+            reconstruction.write_binary(copy)
+            again = {name: (Path(copy) / name).stat().st_size for name in files if (Path(copy) / name).is_file()}
+    except OSError:
+        return
+    for name, size in files.items():
+        if name in again and again[name] != size:
+            raise InputError(f"is truncated or damaged (pycolmap read {again[name]} bytes' worth from its {size}): not read",
+                             file=model_dir / name)
 
 
 _IMAGE_HEAD = struct.Struct("<I4d3dI")  # image_id, qvec (w, x, y, z), tvec, camera_id; then the name, NUL-terminated
 _POINT2D_BYTES = 24  # x, y (double), point3D_id (uint64)
+_POINT3D_HEAD = struct.Struct("<Q3d3BdQ")  # point3D_id, xyz, rgb, error, track length; then (image_id, point2D_idx) each
+_TRACK_ELEMENT_BYTES = 8
 
 
-def _check_images_bin(path: Path) -> None:
-    """A truncated or damaged ``images.bin`` is an InputError before pycolmap reads it: cut inside an image's name,
-    pycolmap's reader ran on with memory growing until it was killed (5 runs in 6)."""
+def _image_end(data, pos: int) -> int | None:
+    """Where the ``images.bin`` record at ``pos`` ends (None: cut short)."""
+    name_end = data.find(b"\0", pos + _IMAGE_HEAD.size) if pos + _IMAGE_HEAD.size <= len(data) else -1
+    if name_end < 0 or name_end + 9 > len(data):
+        return None
+    (points,) = struct.unpack_from("<Q", data, name_end + 1)
+    return name_end + 9 + points * _POINT2D_BYTES
+
+
+def _point3d_end(data, pos: int) -> int | None:
+    """Where the ``points3D.bin`` record at ``pos`` ends (None: cut short)."""
+    if pos + _POINT3D_HEAD.size > len(data):
+        return None
+    length = _POINT3D_HEAD.unpack_from(data, pos)[-1]
+    return pos + _POINT3D_HEAD.size + length * _TRACK_ELEMENT_BYTES
+
+
+def _check_records(path: Path, what: str, record_end) -> None:
+    """A truncated or damaged file of records whose sizes the records say (``images.bin``, ``points3D.bin``) is an
+    InputError before pycolmap reads it: with a count or a length cut short, pycolmap's reader ran on with memory
+    growing until it was killed (images.bin cut inside an image's name, 5 runs in 6; points3D.bin cut inside its
+    count, every time)."""
     if not path.is_file():
         return
     with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if path.stat().st_size else contextlib.nullcontext(b"") as data:
         size = len(data)
 
-        def damaged(what: str) -> InputError:
-            return InputError(f"is truncated or damaged ({what}, {size} bytes): not read", file=path)
+        def damaged(why: str) -> InputError:
+            return InputError(f"is truncated or damaged ({why}, {size} bytes): not read", file=path)
 
         if size < 8:
-            raise damaged("no image count")
+            raise damaged(f"no {what} count")
         (count,) = struct.unpack_from("<Q", data, 0)
         pos = 8
         for k in range(count):
-            if pos + _IMAGE_HEAD.size > size:
-                raise damaged(f"image {k + 1} of {count} cut short")
-            name_end = data.find(b"\0", pos + _IMAGE_HEAD.size)
-            if name_end < 0 or name_end + 9 > size:
-                raise damaged(f"image {k + 1} of {count} cut short")
-            (points,) = struct.unpack_from("<Q", data, name_end + 1)
-            pos = name_end + 9 + points * _POINT2D_BYTES
-            if pos > size:
-                raise damaged(f"image {k + 1} of {count} claims {points} points beyond the end")
+            end = record_end(data, pos)
+            if end is None or end > size:
+                raise damaged(f"{what} {k + 1} of {count} cut short")
+            pos = end
         if pos != size:
-            raise damaged(f"{size - pos} bytes after its {count} images")
+            raise damaged(f"{size - pos} bytes after its {count} {what}s")
+
+
+def _check_sized_records(model_dir: Path) -> None:
+    """``images.bin`` and ``points3D.bin`` of ``model_dir`` by :func:`_check_records`."""
+    _check_records(model_dir / "images.bin", "image", _image_end)
+    _check_records(model_dir / "points3D.bin", "point", _point3d_end)
 
 
 @dataclass
@@ -190,7 +236,7 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     model_dir = update.model.model_dir
     originals = [p for p in model_dir.iterdir() if p.is_file() and p.stem in MODEL_FILES]
     # pycolmap's writer does not report a full disk (it leaves the files cut short): room for the backup and a
-    # new copy is made sure of first, and the new images.bin checked before it replaces the old one.
+    # new copy is made sure of first, and the new images.bin and points3D.bin checked before they replace the old ones.
     needed = 2 * sum(p.stat().st_size for p in originals) + (1 << 20)
     for where in {model_dir, Path(backup_root or model_dir)}:
         free = shutil.disk_usage(where if where.exists() else where.parent).free
@@ -214,7 +260,7 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
             update.model.reconstruction.write_text(str(staging))
         if any(p.suffix == ".bin" for p in originals) or not originals:
             update.model.reconstruction.write_binary(str(staging))
-        _check_images_bin(staging / "images.bin")
+        _check_sized_records(staging)
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
     except (OSError, InputError) as exc:
