@@ -340,6 +340,10 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
             out.print(f"{kind:>12}: {path}")
     if replay.holds:
         out.print("[green]the calibration holds over the whole recording[/green]")
+    for name, axes in replay.blind.items():
+        out.print(f"[yellow]camera '{name}' is not checked along {', '.join(axes)}: no edge ties it to the reference "
+                  "there in any window, so a move along it would not show[/yellow]")
+    if replay.holds:
         return
     for name, m in replay.moved.items():
         out.print(f"[red]camera '{name}' moved at about {m['since_s']:.1f} s: {', '.join(m['why'])}[/red]")

@@ -32,6 +32,9 @@ class Replay:
     warnings: list[str]
     unchecked: list[str] = field(default_factory=list)  # cameras no window could check
     tolerances: Tolerances = field(default_factory=Tolerances)  # what it was judged by
+    # Cameras that hold, with the world axes no accepted edge tied to the reference in any window that checked
+    # them: there only the initial calibration's prior held them, so a move along those axes would not show.
+    blind: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def holds(self) -> bool:
@@ -39,7 +42,7 @@ class Replay:
         return not self.moved and not self.unchecked
 
     def to_json(self) -> dict:
-        return validation_document(self.moved, self.unchecked, self.warnings, windows=self.windows)
+        return validation_document(self.moved, self.unchecked, self.warnings, not_checked_along=self.blind, windows=self.windows)
 
 
 class FirstSeen(NamedTuple):
@@ -164,7 +167,8 @@ def _turn_about(rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return poses.make_pose(rotation, centre - rotation @ centre)
 
 
-ROTATION_AXES = ("rx", "ry", "rz")
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # world axes, as the ICP stage names them
+ROTATION_AXES = AXES[:3]
 
 
 def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]]) -> np.ndarray | None:
@@ -303,13 +307,19 @@ def replay_validate(
                 "why": last["why"],
             }
     unchecked = [n for n in names if n not in first and n not in moved]
+    blind = {}
+    for name in (n for n in names if n in first and n not in moved):
+        seen = [w["cameras"][name] for w in results if w["cameras"].get(name, {}).get("holds") is not None]
+        axes = set.intersection(*(set(c.get("unobserved") or ()) for c in seen)) if seen else set()
+        if axes:
+            blind[name] = sorted(axes, key=AXES.index)
     others = [n for n in names if n != calibration.reference]
     if others and set(others) <= set(moved):
         warnings.append(
             f"every camera except the reference '{calibration.reference}' appears to have moved: "
             "more likely the reference camera itself moved"
         )
-    return Replay(results, moved, warnings, unchecked, tol)
+    return Replay(results, moved, warnings, unchecked, tol, blind)
 
 
 def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:

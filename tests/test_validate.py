@@ -367,3 +367,36 @@ def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, t
     with pytest.raises(InputError, match="the calibration's reference camera 'cam0' has no valid depth") as info:
         validate(dataset, Calibration("cam0", dict(rig.world_from_camera)))
     assert "--reference" not in str(info.value)
+
+
+def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, capsys):
+    """cam2's yaw is tied to the reference by no edge in any window: only the initial calibration's prior holds it
+    there, so "holds" is said of the other axes, and the axis is named (it was a plain "holds")."""
+    from types import SimpleNamespace
+
+    import rigcal.replay as replay_mod
+    from rigcal.cli import _validate_replay
+    from rigcal.io.calibration import Calibration
+
+    blind_in = {0: ["ry", "tx"], 1: ["ry"]}  # per window; tx is seen in the second
+    calls = iter(range(2))
+
+    def fake_validate(dataset, calibration, tol, stage, snapshot):
+        k = next(calls)
+        cameras = {n: {"correction_rotation_deg": 0.01, "correction_translation_mm": 0.5, "holds": True, "why": [],
+                       "sigma_axes": [0.05] * 3 + [3.0] * 3, **({"unobserved": blind_in[k]} if n == "cam2" else {})}
+                   for n in ("cam0", "cam1", "cam2")}
+        return SimpleNamespace(refined={n: np.eye(4) for n in cameras}, cameras=cameras, unchecked=[], warnings=[], pairs=[])
+
+    monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
+    monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
+    monkeypatch.setattr(replay_mod, "validate", fake_validate)
+    calibration = Calibration("cam0", {n: np.eye(4) for n in ("cam0", "cam1", "cam2")})
+    replay = replay_mod.replay_validate(tmp_path / "rec.mcap", calibration, windows=2)
+    assert replay.holds and replay.blind == {"cam2": ["ry"]}
+    assert replay.to_json()["not_checked_along"] == {"cam2": ["ry"]} and replay.to_json()["verdict"] == "holds"
+
+    calls = iter(range(2))
+    _validate_replay(tmp_path / "rec.mcap", calibration, None, "icp", 2, None, "map", True)
+    out = " ".join(capsys.readouterr().out.split())
+    assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: no edge ties it" in out
