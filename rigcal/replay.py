@@ -52,6 +52,7 @@ class FirstSeen(NamedTuple):
     start_s: float
     sigma: np.ndarray  # its reported σ per axis [rx, ry, rz (°), tx, ty, tz (mm)]
     unobserved: frozenset[str] = frozenset()  # world axes no accepted edge tied to the reference there
+    undo: np.ndarray | None = None  # the reference's move already found in that window (it carries it there)
 
 
 class Change(NamedTuple):
@@ -103,8 +104,8 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
 
     moved = judged(change)
     if reference in change:
-        # The cameras first checked with the reference (one first checked later may have been seen only after the
-        # reference moved: its change does not carry the move, and it keeps the judgement of its own change).
+        # The cameras first checked with the reference estimate its move; one first checked later is judged on what
+        # is left of it since then (its FirstSeen.undo: the move already found in its first window, if any).
         along = {m: c for m, c in change.items() if m != reference and first[m].start_s <= first[reference].start_s}
         turned = _common_turn(along, {m: floor + tol.change_sigma_share * sigma[m] for m in along}, blind)
         if turned is not None:
@@ -117,12 +118,19 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             undo[:3, 3] -= shift
             left = {m: _change(first[m].pose, undo @ now.refined[m]) for m in along}
             moved.update(judged(left) if len(left) > 2 else _judged_as_a_pair(left, floor, sigma, tol))
+            late = [m for m in change if m != reference and m not in along]
+            if late:  # judged on what is left of the move the reference made since they were first checked
+                pool = dict(left)
+                for m in late:
+                    base = first[m].pose if first[m].undo is None else first[m].undo @ first[m].pose
+                    pool[m] = _change(base, undo @ now.refined[m])
+                moved.update({m: c for m, c in judged(pool).items() if m in late})
             axis = int(np.argmax(np.abs(turned)))
             moved[reference] = Change(
                 True, np.r_[-turned, -1000.0 * shift],
                 f"the other cameras all turned by about {turned[axis]:+.2f}° about {ROTATION_AXES[axis]} since "
                 f"{first[reference].start_s:.1f} s: the reference moved"
-                + (" (the mean of two cameras that disagree: how far it moved is uncertain)" if any(moved[m].moved for m in left) else ""),
+                + (" (the mean of two cameras that disagree: how far it moved is uncertain)" if len(left) == 2 and any(moved[m].moved for m in left) else ""),
                 undo,
             )
     return moved
@@ -136,7 +144,7 @@ def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dic
     named, saying so."""
     (a, ca), (b, cb) = left.items()
     gap = ca - cb
-    if not np.any(np.abs(gap) > floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
+    if not np.any(np.abs(gap) > 2 * floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
         return {a: Change(False, ca), b: Change(False, cb)}
     why = (f"with the reference's move taken out, {a} and {b} still differ by {np.linalg.norm(gap[:3]):.2f}° / "
            f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference the data "
@@ -270,6 +278,11 @@ def replay_validate(
         changes = _moved_since_first(first, v, tol, calibration.reference)
         undo = changes[calibration.reference].undo if calibration.reference in changes else None
         if undo is not None:
+            # A camera first checked now, after the reference's first window, carries the reference's move already
+            # found in its first pose: its later changes are measured from that pose with the move taken out.
+            for name, seen in first.items():
+                if seen.start_s == start and seen.start_s > first[calibration.reference].start_s:
+                    first[name] = seen._replace(undo=undo)
             _judge_without_the_reference_move(v, calibration, undo, tol)
         for name, (moved_now, change, why, _) in changes.items():
             entry = v.cameras[name]

@@ -777,9 +777,9 @@ def test_a_list_of_sizes_may_be_a_tuple_but_holds_numbers():
 
     config = IcpConfig.model_validate({"fine": {"levels": (1.5, 1), "max_correspondence": (2.0, 1.5)}, "coarse": {"voxel_sizes": (3.0,)}})
     assert config.fine.levels == [1.5, 1.0] and config.coarse.voxel_sizes == [3.0]
-    for bad in (["1.5", 1.0], [True], "1.5", [0.0]):
+    for bad in (["1.5", 1.0], [True], "1.5", [0.0], {1.5, 1.0}, ("1.5",), [float("nan")]):
         with pytest.raises(ValidationError, match="levels"):
-            IcpConfig.model_validate({"fine": {"levels": bad, "max_correspondence": [2.0] * (len(bad) if isinstance(bad, list) else 1)}})
+            IcpConfig.model_validate({"fine": {"levels": bad, "max_correspondence": [2.0] * (len(bad) if isinstance(bad, (list, tuple, set)) else 1)}})
 
 
 @pytest.mark.parametrize("method", ["point_to_plane", "gicp"])

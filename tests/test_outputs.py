@@ -296,6 +296,57 @@ def test_a_model_file_cut_short_is_refused_not_read_as_garbage(tmp_path, make_ri
         read_colmap_model(model)
 
 
+def test_a_sound_model_is_not_blamed_for_a_temporary_directory_without_room(tmp_path, make_rig, monkeypatch):
+    """pycolmap's writer cuts the copy short on a full disk without a word: with too little room the comparison is
+    not made (it called a sound model "truncated or damaged"), and a copy found cut short blames nothing."""
+    import shutil
+    from collections import namedtuple
+
+    import rigcal.io.colmap
+    from rigcal.io.colmap import read_colmap_model
+
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", rig.names, points=3)
+    cameras = model / "cameras.bin"
+    cameras.write_bytes(cameras.read_bytes()[:70])  # read as garbage; only the comparison finds it
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(rigcal.io.colmap.shutil, "disk_usage", lambda path: usage(1 << 30, 1 << 30, 1000))
+    read_colmap_model(model)  # no room: not compared
+    monkeypatch.setattr(rigcal.io.colmap.shutil, "disk_usage", shutil.disk_usage)
+
+    def copy_cut_short(copy):
+        raise InputError("is truncated or damaged (image 1 of 2 cut short, 10 bytes): not read", file=Path(copy) / "images.bin")
+
+    monkeypatch.setattr(rigcal.io.colmap, "_check_sized_records", lambda d: copy_cut_short(d) if "rigcal-colmap-" in str(d) else None)
+    read_colmap_model(model)  # the copy cut short: not compared
+
+
+def test_an_update_cut_short_leaves_the_model_as_it_was(tmp_path, make_rig, monkeypatch):
+    """A staged cameras.bin cut short (pycolmap's writer on a full disk) replaced the model's."""
+    from dataclasses import replace
+
+    from rigcal.io.colmap import apply_colmap_update, plan_colmap_update
+
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    before = {p.name: p.read_bytes() for p in model.iterdir()}
+    update = plan_colmap_update(model, rig)
+
+    class CutShort:
+        def __init__(self, reconstruction):
+            self._reconstruction = reconstruction
+
+        def write_binary(self, where):
+            self._reconstruction.write_binary(where)
+            cameras = Path(where) / "cameras.bin"
+            cameras.write_bytes(cameras.read_bytes()[:50])
+
+    update = replace(update, model=replace(update.model, reconstruction=CutShort(update.model.reconstruction)))
+    with pytest.raises(InputError, match=r"cameras\.bin came out 50 bytes against \d+.*restored from"):
+        apply_colmap_update(update)
+    assert {p.name: p.read_bytes() for p in model.iterdir() if p.is_file()} == before
+
+
 def test_a_model_from_before_rigs_and_frames_is_read(tmp_path, make_rig):
     from rigcal.io.colmap import read_colmap_model
 

@@ -351,6 +351,7 @@ def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_c
     first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
     first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)  # seen first after the knock
     now = SimpleNamespace(refined=after, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in centres})
+    first["cam3"] = first["cam3"]._replace(undo=_moved_since_first(first, now, Tolerances(), "cam0")["cam0"].undo)
     assert [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved] == ["cam0"]
 
 
@@ -367,6 +368,48 @@ def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, t
     with pytest.raises(InputError, match="the calibration's reference camera 'cam0' has no valid depth") as info:
         validate(dataset, Calibration("cam0", dict(rig.world_from_camera)))
     assert "--reference" not in str(info.value)
+
+
+def test_a_camera_first_checked_later_is_judged_on_its_own_move_whenever_the_reference_moved():
+    """cam3 is first checked in a later window. Seen after the reference moved, then knocked itself, it was not
+    named (its limit took in the others' lever arms); seen before the reference moved, it was named for it."""
+    from types import SimpleNamespace
+
+    from rigcal.replay import FirstSeen, _moved_since_first
+    from rigcal.validate import Tolerances
+
+    sigma = np.array([0.07, 0.2, 0.07, 10.0, 6.0, 10.0])
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before, after = _reference_turned(centres)
+
+    def moved(first, poses_now):
+        now = SimpleNamespace(refined=poses_now, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in poses_now})
+        return [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved], now
+
+    first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
+    # Seen first after the reference moved: the window found the move (as replay_validate stores it).
+    first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)
+    _, now = moved(first, after)
+    first["cam3"] = first["cam3"]._replace(undo=_moved_since_first(first, now, Tolerances(), "cam0")["cam0"].undo)
+    assert moved(first, after)[0] == ["cam0"]
+    assert moved(first, {**after, "cam3": _knocked(after["cam3"])})[0] == ["cam0", "cam3"]
+    # Seen first before the reference moved: the move is in its change, and is taken out.
+    first["cam3"] = FirstSeen(before["cam3"], 0.4, sigma)
+    assert moved(first, after)[0] == ["cam0"]
+
+
+def test_two_cameras_wandering_within_the_change_floor_are_no_pair_move():
+    """With the reference knocked, cam1 +10 mm and cam2 -10 mm (each within the 12 mm floor) differ by 20 mm: both
+    were named. And the reference's why speaks of two cameras only where there are two."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [3.0, 1.5, 0.5], "cam2": [1.0, 1.5, 4.0]}
+    before, after = _reference_turned(centres)
+    after["cam1"], after["cam2"] = _knocked(after["cam1"], 0.0, 0.010), _knocked(after["cam2"], 0.0, -0.010)
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0"]
+    centres["cam3"] = [2.0, 1.5, 7.0]
+    before, after = _reference_turned(centres)
+    after["cam2"] = _knocked(after["cam2"])
+    moved = _moved_between(before, after)
+    assert [n for n, c in moved.items() if c.moved] == ["cam0", "cam2"] and "two cameras" not in moved["cam0"].why
 
 
 def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, capsys):

@@ -10,15 +10,16 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # no unknown keys, no NaN or infinite numbers, no "1" for 1 or true for 1.0
 
 
-_Positive = Annotated[float, Strict(), Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes
-_Sizes = Annotated[list[_Positive], Strict(False)]  # a list of sizes: a tuple is taken as one, its numbers still strict
+_Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]  # an element of a list of sizes
+# A list of sizes, in order: a tuple is taken as one (a set or a generator is not: no order, or gone once read).
+_Sizes = Annotated[list[_Positive], BeforeValidator(lambda v: list(v) if isinstance(v, tuple) else v)]
 
 
 class BandConfig(_Strict):

@@ -117,15 +117,19 @@ def _check_read_whole(model_dir: Path, reconstruction) -> None:
     was read "whole"), and the update would then write that back as the model. What pycolmap read, written
     again, must take as many bytes as each file has (a record is the same size whatever its values; a sound
     model, also one from before rigs and frames, writes back to its own sizes). Not checked where the copy
-    cannot be written (no room in the temporary directory): the model is then read as before."""
+    cannot be made whole (too little room in the temporary directory, where pycolmap's writer too would cut it
+    short without a word and a sound model be blamed): the model is then read as before."""
     files = {p.name: p.stat().st_size for p in model_dir.iterdir() if p.is_file() and p.suffix == ".bin" and p.stem in MODEL_FILES}
     if not files:
         return
     try:
+        if shutil.disk_usage(tempfile.gettempdir()).free < 2 * sum(files.values()) + (1 << 20):
+            return
         with tempfile.TemporaryDirectory(prefix="rigcal-colmap-") as copy:
             reconstruction.write_binary(copy)
+            _check_sized_records(Path(copy))  # the copy itself cut short: nothing can be said of the model
             again = {name: (Path(copy) / name).stat().st_size for name in files if (Path(copy) / name).is_file()}
-    except OSError:
+    except (OSError, InputError):
         return
     for name, size in files.items():
         if name in again and again[name] != size:
@@ -261,6 +265,7 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
         if any(p.suffix == ".bin" for p in originals) or not originals:
             update.model.reconstruction.write_binary(str(staging))
         _check_sized_records(staging)
+        _check_staged_sizes(staging, originals)
         for p in staging.iterdir():
             os.replace(p, model_dir / p.name)
     except (OSError, InputError) as exc:
@@ -273,6 +278,15 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
     return {"backup": str(backup), "sensors": update.sensors}
+
+
+def _check_staged_sizes(staging: Path, originals: list[Path]) -> None:
+    """The update changes values, not the number of records: every staged binary file but rigs.bin (a sensor
+    given its first pose grows it) has its original's size, else it was cut short (a full disk)."""
+    for p in originals:
+        staged = staging / p.name
+        if p.suffix == ".bin" and p.stem != "rigs" and staged.is_file() and staged.stat().st_size != p.stat().st_size:
+            raise InputError(f"its new {p.name} came out {staged.stat().st_size} bytes against {p.stat().st_size}", file=staged)
 
 
 def _new_backup_dir(root: Path) -> Path:
