@@ -76,13 +76,17 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
     read 45 mm more or less than it moved). The static depth bias cancels in it,
     but a direction the data barely sees (along a corridor) still wanders between
     windows, for every camera alike, and more for a camera that sees it less; so a
-    camera has moved when an axis changed by more than the tolerance plus four
-    times the median change of the other cameras on that axis plus
-    ``change_sigma_share`` of its own σ there (the larger of the two windows').
-    On the bench's 18 replays (bench/validation.py) the clean cameras' changes
-    reach at most 0.6 of that limit and the knocked ones at least 1.7 times it;
-    without the σ term a far-side corridor camera's unseen x wandered 25 mm
-    against a limit of 23 (σ 57 mm) and was reported as moved.
+    camera has moved when an axis changed by more than the tolerance plus
+    ``change_median_factor`` times the median change of the other cameras on
+    that axis plus ``change_sigma_share`` of its own σ there (the larger of the
+    two windows'). Without the σ term a far-side corridor camera's unseen x
+    wandered 25 mm against a limit of 23 (σ 57 mm) and was reported as moved.
+    With it, the median term matters most at low resolution, where a factor of
+    4 let a 1° knock pass at 672×378 (1.106° against 1.11°): over the bench's
+    sweep (3 scenes, clean and knocked; HD720 seeds 0-2, 672×378 seeds 0-5)
+    the clean cameras' changes reach at most 0.69 / 0.71 of the limit with a
+    factor of 2 (0.60 / 0.64 with 4), the knocked ones at least 1.88 / 1.43
+    times it (1.73 / 0.99 with 4).
 
     The reference cannot move by construction (every pose is relative to it); it
     moved when the other cameras all turned the same way, by :func:`_common_turn`.
@@ -98,7 +102,7 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
         out = {}
         for name, c in changes.items():
             others = np.abs([changes[m] for m in changes if m != name])
-            limit = floor + 4.0 * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
+            limit = floor + tol.change_median_factor * (np.median(others, axis=0) if len(others) else 0.0) + tol.change_sigma_share * sigma[name]
             out[name] = Change(bool(np.any(np.abs(c) > limit)), c)
         return out
 
@@ -138,7 +142,7 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
 
 def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dict[str, np.ndarray], tol: Tolerances) -> dict[str, Change]:
     """The reference moved and two other cameras are left: with its move (their mean) taken out, each is the other's
-    mirror, so the median rule's four times the other's change always excused it (the reference and cam2 knocked,
+    mirror, so the median rule's multiple of the other's change always excused it (the reference and cam2 knocked,
     cam2 was not named). What two cameras can tell is whether they still disagree: then one of them moved too, and
     which one is not in the data (either explains it with one camera moved besides the reference), so both are
     named, saying so."""

@@ -41,6 +41,12 @@ class Tolerances(BaseModel):
     height_mm: float = Field(10.0, description="largest height of a camera's floor above or below y = 0")
     change_rotation_deg: float = Field(0.3, description="replay: largest change of the correction since the first window")
     change_translation_mm: float = Field(12.0, description="replay: largest change of the correction since the first window")
+    change_median_factor: float = Field(
+        2.0,
+        ge=0,
+        description="replay: a change may also reach this many times the median change of the other cameras on that "
+        "axis (what the data barely sees wanders between windows for every camera alike)",
+    )
     change_sigma_share: float = Field(
         0.33,
         ge=0,
