@@ -342,7 +342,7 @@ def test_an_update_cut_short_leaves_the_model_as_it_was(tmp_path, make_rig, monk
             cameras.write_bytes(cameras.read_bytes()[:50])
 
     update = replace(update, model=replace(update.model, reconstruction=CutShort(update.model.reconstruction)))
-    with pytest.raises(InputError, match=r"cameras\.bin came out 50 bytes against \d+.*restored from"):
+    with pytest.raises(InputError, match=r"cameras\.bin: rewritten, came out 50 bytes against \d+.*restored from"):
         apply_colmap_update(update)
     assert {p.name: p.read_bytes() for p in model.iterdir() if p.is_file()} == before
 

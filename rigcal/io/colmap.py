@@ -286,7 +286,7 @@ def _check_staged_sizes(staging: Path, originals: list[Path]) -> None:
     for p in originals:
         staged = staging / p.name
         if p.suffix == ".bin" and p.stem != "rigs" and staged.is_file() and staged.stat().st_size != p.stat().st_size:
-            raise InputError(f"its new {p.name} came out {staged.stat().st_size} bytes against {p.stat().st_size}", file=staged)
+            raise InputError(f"rewritten, came out {staged.stat().st_size} bytes against {p.stat().st_size} (a full disk?)", file=p)
 
 
 def _new_backup_dir(root: Path) -> Path:
