@@ -643,7 +643,8 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  5ac62c6, and 5a57a80's code timed back to back with e868ed0's took the same (2.57–2.92 s against 2.57–2.69 s",
               "  of compute on the furnished room), so the machine was slower than its index says, not the code. Nor at",
               "  fd2fc04 (1.24–1.32, up to 6.8 s): the machine was 1.7× slower by the index, the recipe took 21.3 s on the bare",
-              "  room, and every accuracy figure is the same as at e868ed0."]
+              "  room, and every accuracy figure is the same as at e868ed0. At f449dbf (0.50–0.52) it was met again, 3.0 s at",
+              "  most, with the same accuracy figures: on this VM type the 5 s target holds on a fast day, not on a slow one."]
     return lines
 
 
