@@ -342,7 +342,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         out.print("[green]the calibration holds over the whole recording[/green]")
     for name, axes in replay.blind.items():
         out.print(f"[yellow]camera '{name}' is not checked along {', '.join(axes)}: no edge ties it to the reference "
-                  "there in any window, so a move along it would not show[/yellow]")
+                  "there in the last window, so a move along it would not show[/yellow]")
     if replay.holds:
         return
     for name, m in replay.moved.items():

@@ -32,8 +32,9 @@ class Replay:
     warnings: list[str]
     unchecked: list[str] = field(default_factory=list)  # cameras no window could check
     tolerances: Tolerances = field(default_factory=Tolerances)  # what it was judged by
-    # Cameras that hold, with the world axes no accepted edge tied to the reference in any window that checked
-    # them: there only the initial calibration's prior held them, so a move along those axes would not show.
+    # Cameras that hold, with the world axes no accepted edge tied to the reference in the last window that checked
+    # them: there only the initial calibration's prior held them, and a move is named only if it shows in every
+    # window from some window to the last, so a move along those axes would not show.
     blind: dict[str, list[str]] = field(default_factory=dict)
 
     @property
@@ -52,7 +53,6 @@ class FirstSeen(NamedTuple):
     start_s: float
     sigma: np.ndarray  # its reported σ per axis [rx, ry, rz (°), tx, ty, tz (mm)]
     unobserved: frozenset[str] = frozenset()  # world axes no accepted edge tied to the reference there
-    undo: np.ndarray | None = None  # the reference's move already found in that window (it carries it there)
 
 
 class Change(NamedTuple):
@@ -108,8 +108,8 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
 
     moved = judged(change)
     if reference in change:
-        # The cameras first checked with the reference estimate its move; one first checked later is judged on what
-        # is left of it since then (its FirstSeen.undo: the move already found in its first window, if any).
+        # The cameras first checked with the reference estimate its move (one first checked later is judged by the
+        # caller against the window that first checked it: replay_validate).
         along = {m: c for m, c in change.items() if m != reference and first[m].start_s <= first[reference].start_s}
         turned = _common_turn(along, {m: floor + tol.change_sigma_share * sigma[m] for m in along}, blind)
         if turned is not None:
@@ -122,13 +122,6 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             undo[:3, 3] -= shift
             left = {m: _change(first[m].pose, undo @ now.refined[m]) for m in along}
             moved.update(judged(left) if len(left) > 2 else _judged_as_a_pair(left, floor, sigma, tol))
-            late = [m for m in change if m != reference and m not in along]
-            if late:  # judged on what is left of the move the reference made since they were first checked
-                pool = dict(left)
-                for m in late:
-                    base = first[m].pose if first[m].undo is None else first[m].undo @ first[m].pose
-                    pool[m] = _change(base, undo @ now.refined[m])
-                moved.update({m: c for m, c in judged(pool).items() if m in late})
             axis = int(np.argmax(np.abs(turned)))
             moved[reference] = Change(
                 True, np.r_[-turned, -1000.0 * shift],
@@ -145,10 +138,10 @@ def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dic
     mirror, so the median rule's multiple of the other's change always excused it (the reference and cam2 knocked,
     cam2 was not named). What two cameras can tell is whether they still disagree: then one of them moved too, and
     which one is not in the data (either explains it with one camera moved besides the reference), so both are
-    named, saying so."""
+    named, saying so. Their wanders add in quadrature: the gap may reach √2 times the change floor."""
     (a, ca), (b, cb) = left.items()
     gap = ca - cb
-    if not np.any(np.abs(gap) > 2 * floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
+    if not np.any(np.abs(gap) > np.sqrt(2) * floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
         return {a: Change(False, ca), b: Change(False, cb)}
     why = (f"with the reference's move taken out, {a} and {b} still differ by {np.linalg.norm(gap[:3]):.2f}° / "
            f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference the data "
@@ -261,7 +254,7 @@ def replay_validate(
         raise InputError(f"at most {MAX_WINDOWS}, got {windows}", file=path, field="--windows")
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
-    results, warnings, first, errors = [], [], {}, []
+    results, warnings, first, errors, snapshots = [], [], {}, [], {}
     cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read
     for i, (start, end) in enumerate(spans):
         if progress:
@@ -279,14 +272,16 @@ def replay_validate(
         for name in v.refined:
             if name not in v.unchecked and name not in first:
                 first[name] = _first_seen(v, name, start)
+        snapshots[start] = {n: _first_seen(v, n, start) for n in v.refined if n not in v.unchecked}
         changes = _moved_since_first(first, v, tol, calibration.reference)
+        ref_start = first[calibration.reference].start_s
+        for name in list(changes):
+            if name != calibration.reference and first[name].start_s > ref_start:
+                # First checked after the reference's first window: judged against the window that first checked
+                # it, with whatever the reference did since then (found from that window's cameras) taken out.
+                changes[name] = _moved_since_first(snapshots[first[name].start_s], v, tol, calibration.reference)[name]
         undo = changes[calibration.reference].undo if calibration.reference in changes else None
         if undo is not None:
-            # A camera first checked now, after the reference's first window, carries the reference's move already
-            # found in its first pose: its later changes are measured from that pose with the move taken out.
-            for name, seen in first.items():
-                if seen.start_s == start and seen.start_s > first[calibration.reference].start_s:
-                    first[name] = seen._replace(undo=undo)
             _judge_without_the_reference_move(v, calibration, undo, tol)
         for name, (moved_now, change, why, _) in changes.items():
             entry = v.cameras[name]
@@ -327,7 +322,7 @@ def replay_validate(
     blind = {}
     for name in (n for n in names if n in first and n not in moved):
         seen = [w["cameras"][name] for w in results if w["cameras"].get(name, {}).get("holds") is not None]
-        axes = set.intersection(*(set(c.get("unobserved") or ()) for c in seen)) if seen else set()
+        axes = set(seen[-1].get("unobserved") or ()) if seen else set()  # a move is named only if the last window sees it
         if axes:
             blind[name] = sorted(axes, key=AXES.index)
     others = [n for n in names if n != calibration.reference]

@@ -320,7 +320,7 @@ def test_a_knocked_reference_does_not_name_the_others_it_turned():
 
 def test_a_camera_knocked_with_the_reference_of_a_three_camera_rig_is_not_missed():
     """With two cameras besides the reference, the reference's move taken out leaves each the other's mirror, and
-    the rule of four times the others' change excused a camera knocked with it. Which of the two moved the data
+    the rule of a multiple of the others' change excused a camera knocked with it. Which of the two moved the data
     cannot tell; that one did, it can, and both are named, saying so."""
     centres = {"cam0": [0, 1.5, 0], "cam1": [3.0, 1.5, 0.5], "cam2": [1.0, 1.5, 4.0]}
     before, after = _reference_turned(centres)
@@ -351,7 +351,6 @@ def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_c
     first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
     first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)  # seen first after the knock
     now = SimpleNamespace(refined=after, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in centres})
-    first["cam3"] = first["cam3"]._replace(undo=_moved_since_first(first, now, Tolerances(), "cam0")["cam0"].undo)
     assert [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved] == ["cam0"]
 
 
@@ -370,32 +369,55 @@ def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, t
     assert "--reference" not in str(info.value)
 
 
-def test_a_camera_first_checked_later_is_judged_on_its_own_move_whenever_the_reference_moved():
-    """cam3 is first checked in a later window. Seen after the reference moved, then knocked itself, it was not
-    named (its limit took in the others' lever arms); seen before the reference moved, it was named for it."""
+def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: list[dict[str, np.ndarray]]):
+    """``replay_validate`` over windows in which the data put the cameras at ``windows[k]`` (no depth read)."""
     from types import SimpleNamespace
 
-    from rigcal.replay import FirstSeen, _moved_since_first
-    from rigcal.validate import Tolerances
+    import rigcal.replay as replay_mod
+    from rigcal import poses
+    from rigcal.io.calibration import Calibration
+    from rigcal.validate import Tolerances, moved_reasons
 
-    sigma = np.array([0.07, 0.2, 0.07, 10.0, 6.0, 10.0])
+    calls = iter(windows)
+
+    def fake_validate(dataset, calibration, tol, stage, snapshot):
+        cameras = {}
+        for name, pose in (refined := next(calls)).items():
+            rotation, translation = poses.motion(calibration.world_from_sensor[name], pose)
+            entry = {"correction_rotation_deg": rotation, "correction_translation_mm": translation, "sigma_rotation_deg": 0.2,
+                     "sigma_translation_mm": 10.0, "sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0]}
+            entry["why"] = moved_reasons(entry, Tolerances())
+            entry["holds"] = not entry["why"]
+            cameras[name] = entry
+        return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=[], warnings=[], pairs=[])
+
+    monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
+    monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
+    monkeypatch.setattr(replay_mod, "validate", fake_validate)
+    replay = replay_mod.replay_validate("rec.mcap", Calibration("cam0", dict(calibration_poses)), windows=len(windows))
+    return {name: round(m["since_s"], 2) for name, m in replay.moved.items()}
+
+
+def test_a_camera_first_checked_later_is_judged_against_the_window_that_first_checked_it(monkeypatch):
+    """cam3 has frames only from a later window on. Its change was judged with the reference's move taken out of a
+    pose that did not carry it, and it was named (6050d53, and again after 7929626 where the window that first
+    checked it found the move: "1.04° / 64.7 mm"); knocked itself after the reference, it was not named."""
     centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
     before, after = _reference_turned(centres)
-
-    def moved(first, poses_now):
-        now = SimpleNamespace(refined=poses_now, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in poses_now})
-        return [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved], now
-
-    first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
-    # Seen first after the reference moved: the window found the move (as replay_validate stores it).
-    first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)
-    _, now = moved(first, after)
-    first["cam3"] = first["cam3"]._replace(undo=_moved_since_first(first, now, Tolerances(), "cam0")["cam0"].undo)
-    assert moved(first, after)[0] == ["cam0"]
-    assert moved(first, {**after, "cam3": _knocked(after["cam3"])})[0] == ["cam0", "cam3"]
-    # Seen first before the reference moved: the move is in its change, and is taken out.
-    first["cam3"] = FirstSeen(before["cam3"], 0.4, sigma)
-    assert moved(first, after)[0] == ["cam0"]
+    _, after_again = _reference_turned(centres, -1.1)  # the move estimated a little differently in another window
+    no3 = lambda d: {n: p for n, p in d.items() if n != "cam3"}  # noqa: E731
+    knocked3 = {**after, "cam3": _knocked(after["cam3"])}
+    cases = [
+        ([no3(before), after], {"cam0": 0.5}),  # the reference knocked in window 2, cam3 first seen there
+        ([no3(before), no3(after), after], {"cam0": 0.33}),  # ... cam3 first seen in window 3
+        ([no3(before), after, after_again], {"cam0": 0.33}),
+        ([no3(before), after, knocked3], {"cam0": 0.33, "cam3": 0.67}),  # cam3 knocked after the reference
+        ([no3(before), before, after], {"cam0": 0.67}),  # cam3 first seen before the reference moved
+        ([no3(before), before, knocked3], {"cam0": 0.67, "cam3": 0.67}),
+        ([no3(before), after, before], {}),  # the reference moved, and back
+    ]
+    for windows, named in cases:
+        assert _replayed(monkeypatch, before, windows) == named, (len(windows), named)
 
 
 def test_two_cameras_wandering_within_the_change_floor_are_no_pair_move():
@@ -405,6 +427,11 @@ def test_two_cameras_wandering_within_the_change_floor_are_no_pair_move():
     before, after = _reference_turned(centres)
     after["cam1"], after["cam2"] = _knocked(after["cam1"], 0.0, 0.010), _knocked(after["cam2"], 0.0, -0.010)
     assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0"]
+    # Two floors missed cam2 knocked by 25 mm or 0.6° with the reference; their wanders add in quadrature.
+    for deg, dx in ((0.0, 0.025), (-0.6, 0.0)):
+        before, after = _reference_turned(centres)
+        after["cam2"] = _knocked(after["cam2"], deg, dx)
+        assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0", "cam1", "cam2"], (deg, dx)
     centres["cam3"] = [2.0, 1.5, 7.0]
     before, after = _reference_turned(centres)
     after["cam2"] = _knocked(after["cam2"])
@@ -413,15 +440,15 @@ def test_two_cameras_wandering_within_the_change_floor_are_no_pair_move():
 
 
 def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, capsys):
-    """cam2's yaw is tied to the reference by no edge in any window: only the initial calibration's prior holds it
-    there, so "holds" is said of the other axes, and the axis is named (it was a plain "holds")."""
+    """cam2's yaw is tied to the reference by no edge in the last window: only the initial calibration's prior holds
+    it there, so "holds" is said of the other axes, and the axis is named (it was a plain "holds")."""
     from types import SimpleNamespace
 
     import rigcal.replay as replay_mod
     from rigcal.cli import _validate_replay
     from rigcal.io.calibration import Calibration
 
-    blind_in = {0: ["ry", "tx"], 1: ["ry"]}  # per window; tx is seen in the second
+    blind_in = {0: ["ry", "tx"], 1: ["ry"]}  # per window; tx is seen in the last
     calls = iter(range(2))
 
     def fake_validate(dataset, calibration, tol, stage, snapshot):
@@ -438,8 +465,14 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
     replay = replay_mod.replay_validate(tmp_path / "rec.mcap", calibration, windows=2)
     assert replay.holds and replay.blind == {"cam2": ["ry"]}
     assert replay.to_json()["not_checked_along"] == {"cam2": ["ry"]} and replay.to_json()["verdict"] == "holds"
+    # Unseen in the last window only: a move along it would never be named (a move is named from some window to
+    # the last), and it was not said.
+    blind_in, calls = {0: [], 1: ["tz"]}, iter(range(2))
+    assert replay_mod.replay_validate(tmp_path / "rec.mcap", calibration, windows=2).blind == {"cam2": ["tz"]}
+    blind_in = {0: ["ry", "tx"], 1: ["ry"]}
 
     calls = iter(range(2))
     _validate_replay(tmp_path / "rec.mcap", calibration, None, "icp", 2, None, "map", True)
     out = " ".join(capsys.readouterr().out.split())
     assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: no edge ties it" in out
+    assert "in the last window" in out
