@@ -59,6 +59,13 @@ class Tolerances(BaseModel):
         description="a snapshot: a camera whose 3σ (the smallest correction called a move) exceeds this many times the "
         "tolerance is not checked but 'unchecked': the data cannot tell a move of the tolerance's size from its own noise",
     )
+    change_resolution: float = Field(
+        2.0,
+        gt=0,
+        description="a replay window: a camera whose rotation σ exceeds this many times the rotation tolerance is "
+        "'unchecked' there (σ, not 3σ: its static bias cancels between windows, but beyond this the windows wander "
+        "more than a knock moves it)",
+    )
 
 
 @dataclass
@@ -100,7 +107,8 @@ def validate(
     with each other), a camera the data pins down too loosely to resolve the
     tolerance (``Tolerances.resolution``) is unchecked, not "holds": on a
     320×180 scene a calibration knocked by 58 mm (σ 140 mm) held, while 3σ
-    excused every correction up to 420 mm.
+    excused every correction up to 420 mm. As a replay's window, the same holds
+    at a looser limit (``Tolerances.change_resolution``, see :func:`_unresolved`).
     """
     tol = tolerances or Tolerances()
     calibration.poses_of(dataset.rig.names, "data")
@@ -141,7 +149,7 @@ def validate(
         reasons = moved_reasons(entry, tol)
         entry["holds"] = not reasons
         entry["why"] = reasons
-        coarse = _unresolved(entry, tol) if snapshot and unc and name != calibration.reference else None
+        coarse = _unresolved(entry, tol, snapshot) if unc and name != calibration.reference else None
         if reasons:
             moved.append(name)
         elif name in failed or coarse:
@@ -174,8 +182,25 @@ def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] 
     return reasons
 
 
-def _unresolved(entry: dict, tol: Tolerances) -> str | None:
-    """Why the data cannot check the camera to the tolerance (its 3σ beyond ``tol.resolution`` times it); None if it can."""
+def _unresolved(entry: dict, tol: Tolerances, snapshot: bool = True) -> str | None:
+    """Why the data cannot check the camera to the tolerance, None if it can: as a snapshot, its 3σ beyond
+    ``tol.resolution`` times it; in a replay window, its rotation σ beyond ``tol.change_resolution`` times it.
+
+    A replay compares windows, in which the static bias cancels, so it can
+    check what a snapshot cannot (HD720 corridor: σ 37-58 mm along it, a
+    change between windows of 25 mm at most). Not at any σ: at 320×180 clean
+    cameras changed between windows by up to 5.2 times their change limit (1.5
+    times with the σ share raised to 1.5) and knocked ones (1° / 20 mm) by 0.2
+    times it. The rotation σ tells the two
+    resolutions apart (clean replays of the 3 scenes × 3 seeds: 1.26-3.55° at
+    320×180, 0.34-0.80° at 672×378, 0.17-0.49° at HD720); the translation σ does
+    not (up to 119 mm at 672×378 along a corridor, 75 mm and more at 320×180).
+    """
+    if not snapshot:
+        if entry["sigma_rotation_deg"] > tol.change_resolution * tol.rotation_deg:
+            return (f"too loosely pinned down to check between windows: σ {entry['sigma_rotation_deg']:.2f}°, beyond "
+                    f"{tol.change_resolution:g} times the tolerance (the windows wander more than a knock moves it)")
+        return None
     unseen = []
     if 3 * entry["sigma_rotation_deg"] > tol.resolution * tol.rotation_deg:
         unseen.append(f"{3 * entry['sigma_rotation_deg']:.2f}°")

@@ -476,3 +476,17 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
     out = " ".join(capsys.readouterr().out.split())
     assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: no edge ties it" in out
     assert "in the last window" in out
+
+
+def test_a_replay_window_does_not_judge_a_camera_whose_windows_wander_more_than_a_knock():
+    """At 320×180 (rotation σ 1.26-3.55°) clean cameras changed between windows by up to 5.2 times their limit and
+    knocked ones by 0.2 times it: such a camera is unchecked in a window. A replay checks what a snapshot cannot
+    (the static bias cancels between windows): 672×378's 0.80° / 119 mm is judged."""
+    from rigcal.validate import Tolerances, _unresolved
+
+    coarse = {"sigma_rotation_deg": 1.26, "sigma_translation_mm": 75.0}
+    vga = {"sigma_rotation_deg": 0.80, "sigma_translation_mm": 119.0}
+    assert "between windows: σ 1.26°, beyond 2 times the tolerance" in _unresolved(coarse, Tolerances(), snapshot=False)
+    assert _unresolved(vga, Tolerances(), snapshot=False) is None
+    assert "(3σ) would not show" in _unresolved(vga, Tolerances(), snapshot=True)
+    assert _unresolved(vga, Tolerances(change_resolution=1.5), snapshot=False) is not None
