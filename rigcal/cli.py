@@ -299,12 +299,21 @@ def validate(
         out.print(f"[yellow]warning[/yellow]: {message}")
     if result.holds:
         out.print("[green]the calibration holds[/green]")
+    _say_not_checked_along({n: c["unobserved"] for n, c in result.cameras.items() if c["holds"] and c.get("unobserved")})
+    if result.holds:
         return
     if result.moved:
         out.print(f"[red]camera(s) moved: {', '.join(result.moved)}[/red]")
     if result.unchecked:
         out.print(f"[yellow]camera(s) the data could not check: {', '.join(result.unchecked)}[/yellow]")
     raise typer.Exit(1)
+
+
+def _say_not_checked_along(blind: dict[str, list[str]], when: str = "") -> None:
+    """The cameras that hold only on some axes: along the others nothing tied them to the reference."""
+    for name, axes in blind.items():
+        out.print(f"[yellow]camera '{name}' is not checked along {', '.join(axes)}: nothing in the data ties it to the "
+                  f"reference there{when}, so a move along it would not show[/yellow]")
 
 
 def _styled(holds: bool | None, text: str, plain: bool = False) -> str:
@@ -340,9 +349,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
             out.print(f"{kind:>12}: {path}")
     if replay.holds:
         out.print("[green]the calibration holds over the whole recording[/green]")
-    for name, axes in replay.blind.items():
-        out.print(f"[yellow]camera '{name}' is not checked along {', '.join(axes)}: no edge ties it to the reference "
-                  "there in the last window, so a move along it would not show[/yellow]")
+    _say_not_checked_along(replay.blind, " in the last window")
     if replay.holds:
         return
     for name, m in replay.moved.items():

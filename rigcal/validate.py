@@ -139,7 +139,10 @@ def validate(
             entry["sigma_rotation_deg"] = round(max(unc["rotation_deg"]), 4)
             entry["sigma_translation_mm"] = round(max(unc["translation_mm"]), 2)
             entry["sigma_axes"] = [round(float(v), 4) for v in (*unc["rotation_deg"], *unc["translation_mm"])]  # rx ry rz (°) tx ty tz (mm)
-        unobserved = ((icp.cameras.get(name) or {}).get("unobserved") if icp else None) or []
+        if icp:
+            unobserved = (icp.cameras.get(name) or {}).get("unobserved") or []
+        else:  # the floor alone (--stage ground) sees tilt and height: yaw and horizontal position go unchecked
+            unobserved = list(GROUND_UNSEEN) if ground and name != calibration.reference else []
         if unobserved:
             entry["unobserved"] = list(unobserved)  # world axes no accepted edge ties to the reference: this check cannot see them
         floor = (ground.cameras.get(name) or {}).get("correction") if ground else None
@@ -163,6 +166,9 @@ def validate(
     ]
     warnings = [w.message for w in result.warnings]
     return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+
+
+GROUND_UNSEEN = ("ry", "tx", "tz")  # world axes levelling on the floor cannot see
 
 
 def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] | None = None) -> list[str]:

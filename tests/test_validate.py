@@ -45,6 +45,16 @@ def test_knocked_camera_is_named(files, tmp_path, capsys):
     assert "cam1" in capsys.readouterr().out
 
 
+def test_the_ground_stage_alone_says_it_did_not_check_yaw_or_horizontal_position(files, tmp_path, capsys):
+    """--stage ground levels on the floor only: a 1° / 2 cm knock of yaw and position "held", with not a word."""
+    depth, _, knocked = files
+    code = main(["validate", str(depth), "--calibration", str(knocked), "--stage", "ground", "-o", str(tmp_path), "-q"])
+    out = " ".join(capsys.readouterr().out.split())
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert code == 0 and doc["cameras"]["cam1"]["unobserved"] == ["ry", "tx", "tz"] and "unobserved" not in doc["cameras"]["cam0"]
+    assert "camera 'cam1' is not checked along ry, tx, tz: nothing in the data ties it to the reference there" in out
+
+
 def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     rec = tmp_path / "knock.mcap"
     meta = write_scene_mcap(scene, rec, knock_camera="cam2", knock_at=0.5)
@@ -474,7 +484,7 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
     calls = iter(range(2))
     _validate_replay(tmp_path / "rec.mcap", calibration, None, "icp", 2, None, "map", True)
     out = " ".join(capsys.readouterr().out.split())
-    assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: no edge ties it" in out
+    assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: nothing in the data ties it" in out
     assert "in the last window" in out
 
 
