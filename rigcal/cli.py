@@ -354,8 +354,9 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         return
     for name, m in replay.moved.items():
         out.print(f"[red]camera '{name}' moved at about {m['since_s']:.1f} s: {', '.join(m['why'])}[/red]")
-    if replay.unchecked:
-        out.print(f"[yellow]camera(s) no window could check: {', '.join(replay.unchecked)}[/yellow]")
+    for name in replay.unchecked:
+        why = next((w["cameras"][name]["why"] for w in reversed(replay.windows) if name in w["cameras"]), None) or ["no frames"]
+        out.print(f"[yellow]camera '{name}' could not be checked: {', '.join(why)}[/yellow]")
     raise typer.Exit(1)
 
 

@@ -22,7 +22,7 @@ from .io.mcap.collect import ChunkCache
 import numpy as np
 
 from . import poses
-from .validate import Tolerances, moved_reasons, validate, validation_document
+from .validate import Tolerances, unresolved, moved_reasons, validate, validation_document
 
 
 @dataclass
@@ -138,7 +138,9 @@ def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dic
     mirror, so the median rule's multiple of the other's change always excused it (the reference and cam2 knocked,
     cam2 was not named). What two cameras can tell is whether they still disagree: then one of them moved too, and
     which one is not in the data (either explains it with one camera moved besides the reference), so both are
-    named, saying so. Their wanders add in quadrature: the gap may reach √2 times the change floor."""
+    named, saying so. Their wanders add in quadrature: the gap may reach √2 times the change floor (a trade-off:
+    two cameras that each moved 10 mm the opposite way, within the 12 mm floor, are named where their σ is 3 mm;
+    two floors missed one knocked by 25 mm)."""
     (a, ca), (b, cb) = left.items()
     gap = ca - cb
     if not np.any(np.abs(gap) > np.sqrt(2) * floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
@@ -147,6 +149,31 @@ def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dic
            f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference the data "
            "cannot tell which)")
     return {a: Change(True, ca, why), b: Change(True, cb, why)}
+
+
+def _judge_the_late(changes: dict[str, Change], first: dict[str, FirstSeen], snapshots: dict[float, dict[str, FirstSeen]],
+                    undos: dict[float, np.ndarray | None], now, tol: Tolerances, reference: str) -> None:
+    """Re-judge (in ``changes``) each camera first checked after the reference's first window: by the same rule
+    against the window that first checked it (``snapshots``), the reference's move since then found from that
+    window's cameras. Where that window cannot find it (the reference, or all but one other camera, unchecked
+    there), its change is taken with the reference's moves found in both windows (``undos``) taken out and held
+    to the floor plus its σ share."""
+    if reference not in first:  # the reference unchecked in every window so far (e.g. it saw no floor)
+        return
+    now_undo = changes[reference].undo if reference in changes else None
+    floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
+    for name in list(changes):
+        if name == reference or first[name].start_s <= first[reference].start_s:
+            continue
+        snap = snapshots[first[name].start_s]
+        if reference in snap and reference in changes and sum(m in snap for m in changes if m not in (reference, name)) >= 2:
+            changes[name] = _moved_since_first(snap, now, tol, reference)[name]
+            continue
+        then = undos.get(first[name].start_s)
+        c = _change(first[name].pose if then is None else then @ first[name].pose,
+                    (np.eye(4) if now_undo is None else now_undo) @ now.refined[name])
+        limit = floor + tol.change_sigma_share * np.maximum(first[name].sigma, _sigma(now, name))
+        changes[name] = Change(bool(np.any(np.abs(c) > limit)), c)
 
 
 def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.ndarray, tol: Tolerances) -> None:
@@ -254,7 +281,7 @@ def replay_validate(
         raise InputError(f"at most {MAX_WINDOWS}, got {windows}", file=path, field="--windows")
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
-    results, warnings, first, errors, snapshots = [], [], {}, [], {}
+    results, warnings, first, errors, snapshots, undos = [], [], {}, [], {}, {}
     cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read
     for i, (start, end) in enumerate(spans):
         if progress:
@@ -274,13 +301,9 @@ def replay_validate(
                 first[name] = _first_seen(v, name, start)
         snapshots[start] = {n: _first_seen(v, n, start) for n in v.refined if n not in v.unchecked}
         changes = _moved_since_first(first, v, tol, calibration.reference)
-        ref_start = first[calibration.reference].start_s
-        for name in list(changes):
-            if name != calibration.reference and first[name].start_s > ref_start:
-                # First checked after the reference's first window: judged against the window that first checked
-                # it, with whatever the reference did since then (found from that window's cameras) taken out.
-                changes[name] = _moved_since_first(snapshots[first[name].start_s], v, tol, calibration.reference)[name]
         undo = changes[calibration.reference].undo if calibration.reference in changes else None
+        _judge_the_late(changes, first, snapshots, undos, v, tol, calibration.reference)
+        undos[start] = undo
         if undo is not None:
             _judge_without_the_reference_move(v, calibration, undo, tol)
         for name, (moved_now, change, why, _) in changes.items():
@@ -322,6 +345,13 @@ def replay_validate(
     blind = {}
     for name in (n for n in names if n in first and n not in moved):
         seen = [w["cameras"][name] for w in results if w["cameras"].get(name, {}).get("holds") is not None]
+        # Checked in one window only (or --windows 1), a camera was compared with no other window: it is judged as
+        # a snapshot is (a σ of 0.8°, knocked by 2° in the calibration, held where a snapshot says unchecked).
+        coarse = unresolved(seen[0], tol) if len(seen) == 1 and name != calibration.reference and "sigma_rotation_deg" in seen[0] else None
+        if coarse:
+            seen[0]["holds"], seen[0]["why"] = None, [coarse]
+            unchecked.append(name)
+            continue
         axes = set(seen[-1].get("unobserved") or ()) if seen else set()  # a move is named only if the last window sees it
         if axes:
             blind[name] = sorted(axes, key=AXES.index)

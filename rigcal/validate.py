@@ -108,7 +108,7 @@ def validate(
     tolerance (``Tolerances.resolution``) is unchecked, not "holds": on a
     320×180 scene a calibration knocked by 58 mm (σ 140 mm) held, while 3σ
     excused every correction up to 420 mm. As a replay's window, the same holds
-    at a looser limit (``Tolerances.change_resolution``, see :func:`_unresolved`).
+    at a looser limit (``Tolerances.change_resolution``, see :func:`unresolved`).
     """
     tol = tolerances or Tolerances()
     calibration.poses_of(dataset.rig.names, "data")
@@ -152,7 +152,7 @@ def validate(
         reasons = moved_reasons(entry, tol)
         entry["holds"] = not reasons
         entry["why"] = reasons
-        coarse = _unresolved(entry, tol, snapshot) if unc and name != calibration.reference else None
+        coarse = unresolved(entry, tol, snapshot) if unc and name != calibration.reference else None
         if reasons:
             moved.append(name)
         elif name in failed or coarse:
@@ -188,7 +188,7 @@ def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] 
     return reasons
 
 
-def _unresolved(entry: dict, tol: Tolerances, snapshot: bool = True) -> str | None:
+def unresolved(entry: dict, tol: Tolerances, snapshot: bool = True) -> str | None:
     """Why the data cannot check the camera to the tolerance, None if it can: as a snapshot, its 3σ beyond
     ``tol.resolution`` times it; in a replay window, its rotation σ beyond ``tol.change_resolution`` times it.
 

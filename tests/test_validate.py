@@ -379,8 +379,9 @@ def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, t
     assert "--reference" not in str(info.value)
 
 
-def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: list[dict[str, np.ndarray]]):
-    """``replay_validate`` over windows in which the data put the cameras at ``windows[k]`` (no depth read)."""
+def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: list, sigma_deg: float = 0.2, full: bool = False):
+    """``replay_validate`` over windows in which the data put the cameras at ``windows[k]`` (no depth read); a window
+    may be ``(poses, cameras)``, those cameras unchecked in it (as validate leaves a camera that saw no floor)."""
     from types import SimpleNamespace
 
     import rigcal.replay as replay_mod
@@ -391,21 +392,23 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
     calls = iter(windows)
 
     def fake_validate(dataset, calibration, tol, stage, snapshot):
+        window = next(calls)
+        refined, blind = window if isinstance(window, tuple) else (window, set())
         cameras = {}
-        for name, pose in (refined := next(calls)).items():
+        for name, pose in refined.items():
             rotation, translation = poses.motion(calibration.world_from_sensor[name], pose)
-            entry = {"correction_rotation_deg": rotation, "correction_translation_mm": translation, "sigma_rotation_deg": 0.2,
-                     "sigma_translation_mm": 10.0, "sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0]}
+            entry = {"correction_rotation_deg": rotation, "correction_translation_mm": translation, "sigma_rotation_deg": sigma_deg,
+                     "sigma_translation_mm": 10.0, "sigma_axes": [0.07, sigma_deg, 0.07, 10.0, 6.0, 10.0]}
             entry["why"] = moved_reasons(entry, Tolerances())
-            entry["holds"] = not entry["why"]
+            entry["holds"] = None if name in blind else not entry["why"]
             cameras[name] = entry
-        return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=[], warnings=[], pairs=[])
+        return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=sorted(blind), warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
     monkeypatch.setattr(replay_mod, "validate", fake_validate)
     replay = replay_mod.replay_validate("rec.mcap", Calibration("cam0", dict(calibration_poses)), windows=len(windows))
-    return {name: round(m["since_s"], 2) for name, m in replay.moved.items()}
+    return replay if full else {name: round(m["since_s"], 2) for name, m in replay.moved.items()}
 
 
 def test_a_camera_first_checked_later_is_judged_against_the_window_that_first_checked_it(monkeypatch):
@@ -425,6 +428,12 @@ def test_a_camera_first_checked_later_is_judged_against_the_window_that_first_ch
         ([no3(before), before, after], {"cam0": 0.67}),  # cam3 first seen before the reference moved
         ([no3(before), before, knocked3], {"cam0": 0.67, "cam3": 0.67}),
         ([no3(before), after, before], {}),  # the reference moved, and back
+        ([(before, {"cam0"}), before, before], {}),  # the reference saw no floor in window 1: a KeyError
+        # cam3's first window could not estimate the reference's move (it, or all but one other, unchecked there):
+        # cam3 was named with the reference's later knock in its change.
+        ([no3(before), (before, {"cam0"}), after, after], {"cam0": 0.5}),
+        ([no3(before), (before, {"cam1", "cam2"}), after, after], {"cam0": 0.5}),
+        ([no3(before), (before, {"cam1", "cam2"}), after, knocked3], {"cam0": 0.5, "cam3": 0.75}),
     ]
     for windows, named in cases:
         assert _replayed(monkeypatch, before, windows) == named, (len(windows), named)
@@ -492,11 +501,24 @@ def test_a_replay_window_does_not_judge_a_camera_whose_windows_wander_more_than_
     """At 320×180 (rotation σ 1.26-3.55°) clean cameras changed between windows by up to 5.2 times their limit and
     knocked ones by 0.2 times it: such a camera is unchecked in a window. A replay checks what a snapshot cannot
     (the static bias cancels between windows): 672×378's 0.80° / 119 mm is judged."""
-    from rigcal.validate import Tolerances, _unresolved
+    from rigcal.validate import Tolerances, unresolved
 
     coarse = {"sigma_rotation_deg": 1.26, "sigma_translation_mm": 75.0}
     vga = {"sigma_rotation_deg": 0.80, "sigma_translation_mm": 119.0}
-    assert "between windows: σ 1.26°, beyond 2 times the tolerance" in _unresolved(coarse, Tolerances(), snapshot=False)
-    assert _unresolved(vga, Tolerances(), snapshot=False) is None
-    assert "(3σ) would not show" in _unresolved(vga, Tolerances(), snapshot=True)
-    assert _unresolved(vga, Tolerances(change_resolution=1.5), snapshot=False) is not None
+    assert "between windows: σ 1.26°, beyond 2 times the tolerance" in unresolved(coarse, Tolerances(), snapshot=False)
+    assert unresolved(vga, Tolerances(), snapshot=False) is None
+    assert "(3σ) would not show" in unresolved(vga, Tolerances(), snapshot=True)
+    assert unresolved(vga, Tolerances(change_resolution=1.5), snapshot=False) is not None
+
+
+def test_a_camera_checked_in_one_window_only_is_judged_as_a_snapshot(monkeypatch):
+    """Compared with no other window, a camera with a σ of 0.8° knocked by 2° in the calibration held (a snapshot
+    says its 3σ of 2.4° would not show a move); with --windows 1 every camera is such a camera."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0]}
+    truth, _ = _reference_turned(centres)
+    calibration = {**truth, "cam2": _knocked(truth["cam2"], 2.0, 0.0)}
+    replay = _replayed(monkeypatch, calibration, [truth], sigma_deg=0.8, full=True)
+    assert replay.unchecked == ["cam1", "cam2"] and not replay.moved
+    assert "(3σ) would not show" in replay.windows[0]["cameras"]["cam2"]["why"][0]
+    # Pinned down well, the same knock is named (the calibration against the data, as a snapshot).
+    assert list(_replayed(monkeypatch, calibration, [truth], sigma_deg=0.1)) == ["cam2"]
