@@ -96,7 +96,7 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
         sigma[name] = np.maximum(first[name].sigma, _sigma(now, name))
         blind[name] = first[name].unobserved | _unobserved(now, name)
     change = {n: _change(first[n].pose, now.refined[n]) for n in checked}
-    floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
+    floor = _change_floor(tol)
 
     def judged(changes: dict[str, np.ndarray]) -> dict[str, Change]:
         out = {}
@@ -161,7 +161,7 @@ def _judge_the_late(changes: dict[str, Change], first: dict[str, FirstSeen], sna
     if reference not in first:  # the reference unchecked in every window so far (e.g. it saw no floor)
         return
     now_undo = changes[reference].undo if reference in changes else None
-    floor = np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
+    floor = _change_floor(tol)
     for name in list(changes):
         if name == reference or first[name].start_s <= first[reference].start_s:
             continue
@@ -186,6 +186,11 @@ def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.
         entry["correction_without_reference_move"] = {"rotation_deg": round(left[0], 4), "translation_mm": round(left[1], 2)}
         entry["why"] = moved_reasons(entry, tol, left)
         entry["holds"] = not entry["why"]
+
+
+def _change_floor(tol: Tolerances) -> np.ndarray:
+    """The change any camera may show between windows, per axis [rx, ry, rz (°), tx, ty, tz (mm)]."""
+    return np.r_[np.full(3, tol.change_rotation_deg), np.full(3, tol.change_translation_mm)]
 
 
 def _change(before: np.ndarray, after: np.ndarray) -> np.ndarray:
