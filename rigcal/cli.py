@@ -205,12 +205,7 @@ def _check_dir_path(path: Path, option: str) -> None:
         raise InputError("is a symbolic link to nothing", file=path, field=option)
     if path.exists() and not path.is_dir():
         raise InputError("exists and is not a directory", file=path, field=option)
-    folder = next((p for p in path.parents if p.exists()), None)
-    if folder is not None and not folder.is_dir():
-        raise InputError(f"cannot be made: '{folder}' is not a directory", file=path, field=option)
-    writable = path if path.exists() else folder
-    if writable is not None and not os.access(writable, os.W_OK | os.X_OK):
-        raise InputError(f"cannot be written: no permission to write in '{writable}'", file=path, field=option)
+    _check_folder_above(path, option, "made", path if path.exists() else None)
 
 
 def _refuse_overwriting_inputs(outputs: list[tuple[Path, str]], inputs: list[tuple[Path | None, str]]) -> None:
@@ -232,11 +227,18 @@ def _check_file_path(path: Path, option: str) -> None:
     """A file can be written at ``path``: it is not a directory and no folder above it is a file."""
     if path.is_dir():
         raise InputError("is a directory, expected a file name", file=path, field=option)
+    _check_folder_above(path, option)
+
+
+def _check_folder_above(path: Path, option: str, verb: str = "written", writable: Path | None = None) -> None:
+    """The nearest existing folder above ``path`` is a directory (else ``path`` cannot be ``verb``), and
+    ``writable`` (default: that folder) can be written in."""
     folder = next((p for p in path.parents if p.exists()), None)
     if folder is not None and not folder.is_dir():
-        raise InputError(f"cannot be written: '{folder}' is not a directory", file=path, field=option)
-    if folder is not None and not os.access(folder, os.W_OK | os.X_OK):
-        raise InputError(f"cannot be written: no permission to write in '{folder}'", file=path, field=option)
+        raise InputError(f"cannot be {verb}: '{folder}' is not a directory", file=path, field=option)
+    writable = writable or folder
+    if writable is not None and not os.access(writable, os.W_OK | os.X_OK):
+        raise InputError(f"cannot be written: no permission to write in '{writable}'", file=path, field=option)
 
 
 def _truth_rig(result, truth_cal):

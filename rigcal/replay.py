@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from .errors import CalibrationError, InputError
+from .evaluate import AXES
 from .io.atomic import write_text
 from .io.calibration import Calibration
 from .io.mcap import read_mcap, recording_seconds
@@ -204,7 +205,6 @@ def _turn_about(rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
     return poses.make_pose(rotation, centre - rotation @ centre)
 
 
-AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # world axes, as the ICP stage names them
 ROTATION_AXES = AXES[:3]
 
 

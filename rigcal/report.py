@@ -11,12 +11,10 @@ from __future__ import annotations
 import html
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 
 from . import poses
-from .io.atomic import write_text
 
 PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 CSS = """
@@ -294,6 +292,3 @@ def render_report(result) -> str:
 </body></html>
 """
 
-
-def write_report(path: str | Path, result) -> Path:
-    return write_text(path, render_report(result))
