@@ -303,9 +303,11 @@ def accuracy_svg(cases: list[Case], width: int = 760) -> str:
     return "".join(parts)
 
 
-def render_validation(rows: list[dict], vga: list[dict] | None = None) -> list[str]:
+def render_validation(rows: list[dict], vga: list[dict] | None = None, low: list[dict] | None = None) -> list[str]:
     if not rows:
         return []
+    from validation import honest
+
     knocked = [r for r in rows if r["knocked"]]
     clean = [r for r in rows if not r["knocked"]]
     below = []
@@ -314,6 +316,13 @@ def render_validation(rows: list[dict], vga: list[dict] | None = None) -> list[s
         below = [f"- the same sweep at 672×378 (about the ZED's VGA mode, 672×376): knocked camera named correctly "
                  f"**{sum(r['correct'] for r in vk)} of {len(vk)}**, clean recordings passed **{sum(r['correct'] for r in vc)} of {len(vc)}**"
                  + "".join(f"; missed: {r['scene']} seed {r['seed']}, {r['knocked']}" for r in vk if not r["correct"])]
+    if low:
+        unchecked = [r for r in low if not r["moved"] and r.get("unchecked")]
+        wrong = [r for r in low if not honest(r)]
+        below.append(f"- the same sweep at 320×180, below what a replay can resolve there (its windows wander more than a knock "
+                     f"moves a camera): **{len(unchecked)} of {len(low)}** recordings say \"unchecked\" and name no camera; "
+                     f"a verdict that names a camera that did not move, or says a knocked camera holds: **{len(wrong)} of {len(low)}**"
+                     + "".join(f" ({r['scene']} seed {r['seed']} {r['recording']}: moved {', '.join(r['moved']) or '–'})" for r in wrong))
     lines = ["", "## Replay validation (`rigcal validate rec.mcap`)", "",
              "ROS 2 recordings of every scene kind (HD720, 6 frames), clean or with one camera knocked by 1° of yaw and",
              "2 cm half-way through, replayed in 2 windows against the true calibration (`bench/validation.py`).", "",
@@ -339,7 +348,7 @@ def render_long_replay(long: dict | None) -> list[str]:
 
 def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None,
            reran: list[str] | None = None, ended_index: float | None = None, long_replay: dict | None = None,
-           validation_vga: list[dict] | None = None) -> str:
+           validation_vga: list[dict] | None = None, validation_low: list[dict] | None = None) -> str:
     import datetime
 
     lines = [
@@ -423,7 +432,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
             else:
                 lines.append(f"| {c.name} | {_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r.get('ground_s'), 2)} | {_f(r['peak_mb'], 0)} | "
                              f"{_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} |")
-    lines += render_validation(validation or [], validation_vga)
+    lines += render_validation(validation or [], validation_vga, validation_low)
     lines += render_long_replay(long_replay)
     lines += render_uncertainty(cases)
     lines += render_targets(cases)
@@ -678,7 +687,8 @@ def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> 
     """BENCHMARKS.md and its figure, from the cases and the run's records."""
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"),
-                          results.get("speed_index_end"), results.get("long_replay"), results.get("validation_vga")))
+                          results.get("speed_index_end"), results.get("long_replay"), results.get("validation_vga"),
+                          results.get("validation_low")))
     (out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {out}")
 
@@ -748,9 +758,11 @@ def main() -> int:
     sweep = validation.run(1 if args.quick else 3)
     print("replay validation sweep at 672×376 …", flush=True)
     vga = validation.run(1 if args.quick else 3, width=672)
+    print("replay validation sweep at 320×180 …", flush=True)
+    low = validation.run(1 if args.quick else 3, width=320)
     print("long replay …", flush=True)
     long = validation.long_replay(12 if args.quick else 40)
-    results = {"validation": sweep, "validation_vga": vga, "long_replay": long, "speed_index": started_index, "speed_index_end": speed_index()}
+    results = {"validation": sweep, "validation_vga": vga, "validation_low": low, "long_replay": long, "speed_index": started_index, "speed_index_end": speed_index()}
     save_results(args.work, cases, results)
     write_document(args.out, cases, args.quick, results)
     return 0

@@ -1,6 +1,6 @@
 """Replay validation on the synthetic suite: a knocked camera must be caught, a clean recording must pass.
 
-    python bench/validation.py [--seeds 3] [--json OUT] [--long-frames 40]
+    python bench/validation.py [--seeds 3] [--width 1280] [--json OUT] [--long-frames 40]
 
 For every scene kind and seed, two ROS 2 recordings (HD720, 6 frames):
 clean, and with one camera knocked by 1° of yaw and 2 cm half-way through.
@@ -27,7 +27,8 @@ SCENES = ("furnished", "bare", "corridor")
 
 
 def run(seeds: int, width: int = 1280) -> list[dict]:
-    """The sweep at ``width`` pixels (16:9): HD720 by default; 672 is the ZED's VGA mode."""
+    """The sweep at ``width`` pixels (16:9): HD720 by default; 672 is the ZED's VGA mode; at 320 the windows
+    wander more than a knock moves a camera, and an honest replay says "unchecked" (:func:`honest`)."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for scene_name in SCENES:
@@ -42,9 +43,17 @@ def run(seeds: int, width: int = 1280) -> list[dict]:
                     replay = replay_validate(rec, truth, windows=2)
                     correct = (not replay.moved) if knock is None else (list(replay.moved) == [knock])
                     rows.append({"scene": scene_name, "seed": seed, "recording": label, "knocked": knock,
-                                 "moved": list(replay.moved), "correct": correct, "seconds": time.perf_counter() - began})
+                                 "moved": list(replay.moved), "unchecked": list(replay.unchecked), "correct": correct,
+                                 "seconds": time.perf_counter() - began})
                     print(rows[-1], flush=True)
     return rows
+
+
+def honest(row: dict) -> bool:
+    """A verdict that is not wrong: it names no camera that did not move, and the knocked camera is named or
+    said to be unchecked (what a replay below the resolution it can judge should say)."""
+    named_wrongly = [m for m in row["moved"] if m != row["knocked"]]
+    return not named_wrongly and (row["knocked"] is None or row["knocked"] in row["moved"] + row.get("unchecked", []))
 
 
 def long_replay(frames: int = 40, windows: tuple[int, ...] = (1, 4, 8)) -> dict:
@@ -76,9 +85,10 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--width", type=int, default=1280, help="image width of the recordings (16:9)")
     ap.add_argument("--long-frames", type=int, help="only time replays of one recording this many frames long")
     args = ap.parse_args()
-    rows = long_replay(args.long_frames) if args.long_frames else run(args.seeds)
+    rows = long_replay(args.long_frames) if args.long_frames else run(args.seeds, args.width)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
