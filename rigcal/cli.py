@@ -122,7 +122,7 @@ def refine(
     input: Annotated[Path, typer.Argument(help="HDF5 depth file (rigcal.depth v1) or ROS 2 / Foxglove MCAP recording")],
     output: Annotated[Path, typer.Option("-o", "--output", help="directory for calibration.json, rig_config.json, report.html")] = Path("rigcal-out"),
     stage: Annotated[str, typer.Option(help="run every stage up to and including this one (ground, icp)")] = "icp",
-    reference: Annotated[Optional[str], typer.Option(help="reference camera: every pose is relative to it and the icp stage keeps its yaw and position (the ground stage levels it like the others); default: the first camera")] = None,
+    reference: Annotated[Optional[str], typer.Option(help="reference camera: every pose is relative to it and the icp stage keeps its yaw and position (the ground stage levels it like the others); default: the --init calibration's reference, else the first camera")] = None,
     init: Annotated[Optional[Path], typer.Option(help="calibration.json with initial poses (overrides the file's)")] = None,
     config: Annotated[Optional[Path], typer.Option(help="JSON file of stage parameters: {\"ground\": {...}, \"icp\": {...}}")] = None,
     icp_method: Annotated[Optional[IcpMethod], typer.Option(help="fine registration: point-to-plane (default) or GICP")] = None,

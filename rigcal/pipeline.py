@@ -57,6 +57,11 @@ class RefineResult:
         """Input read to refined rig: reading plus the stages, without imports, plugin loading or writing."""
         return self.read_seconds + sum(r.seconds for r in self.reports)
 
+    @property
+    def uncalibrated(self) -> list[str]:
+        """The cameras the last stage could not calibrate (reported and left unchanged)."""
+        return list(self.reports[-1].failed) if self.reports else []
+
     def correction(self, name: str) -> tuple[float, float]:
         """How far a camera moved from its initial pose: rotation (degrees), camera centre (millimetres)."""
         return poses.motion(self.initial_rig.world_from_camera[name], self.rig.world_from_camera[name])
@@ -99,7 +104,8 @@ def load_config(path: str | Path | None) -> dict[str, dict]:
 
 
 def initial_rig(dataset: Dataset, init: Calibration | None, reference: str | None) -> Rig:
-    """The rig to start from: the file's poses, overridden by ``--init``, with the chosen reference."""
+    """The rig to start from: the file's poses, overridden by ``--init``, with the chosen reference (if none is
+    chosen, the reference ``--init`` names where the input has that camera, else the input's first camera)."""
     rig = dataset.rig
     if init is not None:
         unknown = sorted(set(init.world_from_sensor) - set(rig.sensors))
@@ -119,7 +125,9 @@ def initial_rig(dataset: Dataset, init: Calibration | None, reference: str | Non
             camera=missing[0],
             field="world_from_camera",
         )
-    if reference is not None:
+    if reference is None and _reference_of(init, rig):
+        rig = rig.with_reference(init.reference)  # a run from an earlier calibration keeps its reference
+    elif reference is not None:
         if reference not in rig.sensors:
             raise InputError(
                 f"unknown reference camera (cameras: {', '.join(rig.names)})", file=dataset.source, camera=reference
@@ -148,6 +156,11 @@ def stage_configs(chain: list[str], stages: dict[str, type], config: dict[str, d
     return out
 
 
+def _reference_of(init: Calibration | None, rig: Rig) -> bool:
+    """Does ``init`` name a reference camera of ``rig``?"""
+    return init is not None and init.reference_stated and init.reference in rig.sensors
+
+
 def refine(
     data: Dataset | str | Path,
     stage: str = "icp",
@@ -172,7 +185,8 @@ def refine(
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     start = initial_rig(dataset, init, reference)
-    _check_depth(dataset, start.reference, chosen=reference is not None)
+    by_init = reference is None and _reference_of(init, dataset.rig)
+    _check_depth(dataset, start.reference, chosen="--reference" if reference is not None else "--init" if by_init else None)
     stages = _with_stages(available_stages(), stages or {})
     try:
         chain = stage_chain(stage, stages)
@@ -209,18 +223,20 @@ def refine(
     )
 
 
-def _check_depth(dataset: Dataset, reference: str, chosen: bool) -> None:
+def _check_depth(dataset: Dataset, reference: str, chosen: str | None) -> None:
     """Some camera has depth, the reference among them: every pose is relative to it, so without depth nothing
-    could be tied to it (the run ended "OK" with every other camera unconnected)."""
+    could be tied to it (the run ended "OK" with every other camera unconnected). ``chosen``: the option that chose
+    the reference (None: the input's first camera, the default)."""
     blind = [n for n, obs in dataset.observations.items() if not obs.valid.any()]
     if len(blind) == len(dataset.observations):
         raise CalibrationError(f"no camera has valid depth ({', '.join(blind)}): nothing to calibrate")
     if reference in blind:
+        lead = {"--reference": "choose", "--init": "it is the --init calibration's reference: choose"}.get(
+            chosen, "the first camera is the default: choose")
         others = ", ".join(n for n in dataset.rig.names if n not in blind)
         raise InputError(
-            f"the reference camera has no valid depth; {'choose' if chosen else 'the first camera is the default: choose'} "
-            f"another with --reference ({others})",
-            file=dataset.source, camera=reference, field="--reference" if chosen else "reference",
+            f"the reference camera has no valid depth; {lead} another with --reference ({others})",
+            file=dataset.source, camera=reference, field=chosen or "reference",
         )
 
 
@@ -259,7 +275,12 @@ def write_outputs(
     update a COLMAP model in place, last: a user's model is changed only once everything else is written)."""
     from .report import render_report
 
-    colmap = plan_colmap_update(colmap_model, result.rig) if colmap_model is not None else None  # its errors first
+    colmap = None
+    if colmap_model is not None:  # its errors first; what it leaves as it was goes into the warnings, so into every file
+        colmap = plan_colmap_update(colmap_model, result.rig, result.uncalibrated)
+        for note, cameras in colmap.notes():
+            if all(w.message != note for w in result.warnings):
+                result.warnings.append(Warning_("colmap", note, cameras))
     outdir = Path(outdir)
     texts = {
         "calibration": calibration_text(result),

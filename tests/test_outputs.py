@@ -12,7 +12,7 @@ from rigcal.errors import InputError
 from rigcal.io.calibration import read_calibration, write_calibration
 from rigcal.io.colmap import pose_of_rigid3d, rig_config, update_colmap_model, write_rig_config
 from rigcal.pipeline import RefineResult
-from rigcal.rig import Dataset
+from rigcal.rig import Dataset, Rig
 from rigcal.stages import StageReport, Warning_
 
 
@@ -199,6 +199,80 @@ def test_colmap_model_write_back_with_backup(tmp_path, make_rig, text, monkeypat
     again = Path(update_colmap_model(model, rig)["backup"])
     assert again.name == "backup-20261217-101500-2" and {p.name: p.read_bytes() for p in again.iterdir()} == updated
     assert {p.name: p.read_bytes() for p in backup.iterdir()} == originals
+
+
+def _sensor_pose(model: Path, camera_id: int) -> np.ndarray:
+    rec = pycolmap.Reconstruction(str(model))
+    return pose_of_rigid3d(rec.rig(1).sensor_from_rig(pycolmap.sensor_t(pycolmap.SensorType.CAMERA, camera_id)))
+
+
+def test_colmap_write_back_leaves_what_rigcal_did_not_calibrate(tmp_path, make_rig):
+    """A camera rigcal could not calibrate keeps the model's pose (it was overwritten with its initial pose set
+    against the refined reference, 1.37° / 106 mm off a true model); a calibrated camera the model lacks and a
+    sensor no camera's prefix matches are named, not passed over in silence."""
+    rig, _, _ = make_rig(4)
+    model = _colmap_model(tmp_path / "sparse", ["cam0", "cam1", "cam2", "other"])  # no cam3; "other" is no camera of the rig
+    summary = update_colmap_model(model, rig, uncalibrated=["cam2"])
+    assert set(summary["sensors"]) == {"cam1"}
+    np.testing.assert_allclose(_sensor_pose(model, 2), rig.cam_from_rig("cam1"), atol=1e-9)
+    np.testing.assert_array_equal(_sensor_pose(model, 3), np.eye(4))  # cam2: as the model had it
+    np.testing.assert_array_equal(_sensor_pose(model, 4), np.eye(4))  # other: as the model had it
+    assert "could not calibrate" in summary["left"]["cam2"] and "cam3/" in summary["left"]["cam3"]
+    assert summary["unknown"] == {4: 1}
+
+
+def test_write_outputs_keeps_the_model_pose_of_a_camera_the_run_could_not_calibrate(tmp_path, make_rig):
+    """The run's uncalibrated cameras (its last stage's failed list) reach the COLMAP update, and what the update
+    leaves as it was is a warning in calibration.json."""
+    from rigcal.pipeline import write_outputs
+
+    rig, observations, _ = make_rig(3)
+    result = _result(rig, observations)
+    result.reports[-1].failed = ["cam2"]
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    write_outputs(result, tmp_path / "out", colmap_model=model)
+    np.testing.assert_allclose(_sensor_pose(model, 2), result.rig.cam_from_rig("cam1"), atol=1e-9)
+    np.testing.assert_array_equal(_sensor_pose(model, 3), np.eye(4))
+    doc = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert [w["cameras"] for w in doc["warnings"] if w["stage"] == "colmap"] == [["cam2"]]
+
+
+def test_colmap_write_back_leaves_a_rig_whose_reference_sensor_was_not_calibrated(tmp_path, make_rig):
+    """Poses relative to a reference sensor rigcal could not calibrate would be no better than it: nothing of
+    that rig is set, and with nothing else to set the update is refused in one line naming why."""
+    rig, _, _ = make_rig(3)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    before = {p.name: p.read_bytes() for p in model.iterdir()}
+    with pytest.raises(InputError, match=r"cam1, cam2: the reference sensor of its COLMAP rig 1 is camera 'cam0', which rigcal could not"):
+        update_colmap_model(model, rig, uncalibrated=["cam0"])
+    assert {p.name: p.read_bytes() for p in model.iterdir()} == before
+
+
+def test_colmap_write_back_matches_camera_names_holding_slashes(tmp_path, make_rig):
+    """MCAP frame ids keep their inner slashes: rig_config.json's prefix 'front/cam0/' matched the images in
+    pycolmap, and write-back looked only at the first path component."""
+    rig, _, _ = make_rig(3)
+    names = {n: f"front/{n}" for n in rig.names}
+    rig = Rig({names[n]: s for n, s in rig.sensors.items()}, {names[n]: p for n, p in rig.world_from_camera.items()}, names["cam0"])
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+    assert set(update_colmap_model(model, rig)["sensors"]) == {"front/cam1", "front/cam2"}
+    np.testing.assert_allclose(_sensor_pose(model, 3), rig.cam_from_rig("front/cam2"), atol=1e-9)
+
+
+def test_a_colmap_model_that_cannot_be_written_is_told_before_the_outputs(tmp_path, make_rig, monkeypatch):
+    """A read-only model was found only after calibration.json and the rest had been written."""
+    import rigcal.io.colmap
+    from rigcal.io.colmap import plan_colmap_update
+
+    rig, _, _ = make_rig(2)
+    model = _colmap_model(tmp_path / "sparse", rig.names)
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(rigcal.io.colmap.tempfile, "TemporaryFile", read_only)
+    with pytest.raises(InputError, match=r"sparse.*cannot be written \(Permission denied\); it was not changed"):
+        plan_colmap_update(model, rig)
 
 
 def test_colmap_model_without_matching_images(tmp_path, make_rig):

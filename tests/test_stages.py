@@ -134,6 +134,27 @@ def test_init_file_overrides_poses_and_names_unknown_cameras(third_party, make_r
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init)
 
 
+def test_a_run_from_an_earlier_calibration_keeps_its_reference(third_party, make_rig, tmp_path):
+    """--init from a run made with --reference cam2 switched back to the first camera (and rig_config.json's
+    ref_sensor with it); a file that names no reference, or one the input lacks, leaves the default."""
+    import json
+
+    rig, observations, _ = make_rig(3)
+    sensors = {n: {"world_from_sensor": p.tolist()} for n, p in rig.world_from_camera.items()}
+    init = tmp_path / "init.json"
+    for stated, expected in (({"reference": "cam2"}, "cam2"), ({}, "cam0"), ({"reference": "cam1"}, "cam1")):
+        init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, **stated, "sensors": sensors}))
+        result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init, config={"shift": {"dy": 0.0}})
+        assert result.rig.reference == expected
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init, reference="cam0", config={"shift": {"dy": 0.0}})
+    assert result.rig.reference == "cam0"  # --reference wins
+    # A calibration of a larger rig whose reference this recording does not have.
+    init.write_text(json.dumps({"format": "rigcal.calibration", "version": 1, "reference": "zed9",
+                                "sensors": {**sensors, "zed9": sensors["cam1"]}}))
+    result = rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", init=init, config={"shift": {"dy": 0.0}})
+    assert result.rig.reference == "cam0"
+
+
 def test_a_class_that_is_not_a_stage_is_reported_not_fatal(third_party, make_rig):
     """A plugin lacking the interface, or taking a built-in stage's name, is listed as broken; the rest still work."""
     stages, broken = available_stages(), broken_stages()

@@ -38,6 +38,7 @@ class Calibration:
     world_from_sensor: dict[str, np.ndarray]
     extra: dict[str, Any] = field(default_factory=dict)
     source: Path | None = None
+    reference_stated: bool = True  # the file names its reference (else ``reference`` is its first sensor)
 
     def poses_of(self, names: list[str], whose: str, option: str | None = None) -> dict[str, np.ndarray]:
         """The poses of cameras ``names`` (of the ``whose`` being compared with), or one error naming those it lacks."""
@@ -101,7 +102,7 @@ def read_calibration(path: str | Path) -> Calibration:
         raise InputError(f"reference {reference!r} is not one of the sensors", file=path, field="reference")
     extra = {k: v for k, v in doc.items() if k not in ("format", "version", "reference", "sensors")}
     extra["sensor_entries"] = sensors
-    return Calibration(reference, world_from_sensor, extra, path)
+    return Calibration(reference, world_from_sensor, extra, path, reference_stated="reference" in doc)
 
 
 def _rounded(matrix: np.ndarray) -> list[list[float]]:

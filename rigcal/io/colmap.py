@@ -17,7 +17,8 @@ import shutil
 import struct
 import tempfile
 import time
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -71,11 +72,14 @@ def pose_of_rigid3d(rigid) -> np.ndarray:
 
 
 def _camera_ids_by_name(reconstruction, path: Path, names: list[str]) -> dict[str, int]:
-    """Map rigcal camera names to COLMAP camera ids through the image prefix ``<name>/``."""
+    """Map rigcal camera names to COLMAP camera ids through the image prefix ``<name>/``, matched as
+    pycolmap's rig configuration matches it (a name may hold slashes, as MCAP frame ids do; the longest
+    matching name wins)."""
+    by_length = sorted(names, key=len, reverse=True)
     found: dict[str, int] = {}
     for image in reconstruction.images.values():
-        prefix = image.name.split("/", 1)[0] if "/" in image.name else None
-        if prefix in names:
+        prefix = next((n for n in by_length if image.name.startswith(f"{n}/")), None)
+        if prefix is not None:
             previous = found.setdefault(prefix, image.camera_id)
             if previous != image.camera_id:
                 raise InputError(
@@ -197,15 +201,32 @@ class ColmapUpdate:
     """A model with the rig's sensor poses set in memory, not yet written (:func:`plan_colmap_update`)."""
 
     model: ColmapModel
-    sensors: dict[str, dict]  # camera name -> {"rig_id", "camera_id", "reference"}
+    sensors: dict[str, dict]  # camera name -> {"rig_id", "camera_id", "reference"}: set
+    left: dict[str, str] = field(default_factory=dict)  # camera name -> why its pose in the model is not set
+    unknown: dict[int, int] = field(default_factory=dict)  # COLMAP camera id -> rig id: sensors no rigcal camera names
+
+    def notes(self) -> list[tuple[str, tuple[str, ...]]]:
+        """What a person must know about the sensors the update leaves as they were: one line each, with the
+        cameras it names."""
+        lines = [(f"camera '{n}' not updated in the COLMAP model: {why}", (n,)) for n, why in self.left.items()]
+        if self.unknown:
+            ids = ", ".join(f"{c} (rig {r})" for c, r in self.unknown.items())
+            lines.append((f"COLMAP sensor(s) {ids} match no calibrated camera's image prefix: their poses in the model are left "
+                          "as they were", ()))
+        return lines
 
 
-def plan_colmap_update(model: str | Path | ColmapModel, rig: Rig) -> ColmapUpdate:
-    """Set every known camera's ``sensor_from_rig`` in the model's rigs, in memory (the model is read first
-    unless it already was).
+def plan_colmap_update(model: str | Path | ColmapModel, rig: Rig, uncalibrated: Iterable[str] = ()) -> ColmapUpdate:
+    """Set every calibrated camera's ``sensor_from_rig`` in the model's rigs, in memory (the model is read
+    first unless it already was).
 
-    Cameras are matched by image name prefix ``<camera name>/``. Everything
-    that can be wrong with the model is found here, before anything is written.
+    Cameras are matched by image name prefix ``<camera name>/``. A camera in
+    ``uncalibrated`` (one rigcal reported and left unchanged) keeps the pose
+    the model has for it, and so does every sensor of a rig whose reference
+    sensor is such a camera: a pose relative to it would be no better than
+    that camera. What is left as it was, and why, is in the update's
+    :meth:`ColmapUpdate.notes`. Everything that can be wrong with the model
+    is found here, before anything is written.
     """
     model = model if isinstance(model, ColmapModel) else read_colmap_model(model)
     model_dir, reconstruction = model.model_dir, model.reconstruction
@@ -214,23 +235,50 @@ def plan_colmap_update(model: str | Path | ColmapModel, rig: Rig) -> ColmapUpdat
         raise InputError(
             f"no image names start with a camera prefix ({', '.join(n + '/' for n in rig.names)})", file=model_dir
         )
-    changed = {}
+    uncalibrated = set(uncalibrated)
+    name_of = {c: n for n, c in ids.items()}
+    changed, left, unknown, in_rigs = {}, {}, {}, set()
     for rig_id, colmap_rig in reconstruction.rigs.items():
-        ref_id = colmap_rig.ref_sensor_id.id
-        ref_name = next((n for n, c in ids.items() if c == ref_id), None)
-        if ref_name is None:
-            continue
-        world_from_ref = rig.world_from_camera[ref_name]
-        for sensor in colmap_rig.non_ref_sensors:
-            name = next((n for n, c in ids.items() if c == sensor.id), None)
+        ref_name = name_of.get(colmap_rig.ref_sensor_id.id)
+        sensors = [(s, name_of.get(s.id)) for s in colmap_rig.non_ref_sensors]
+        if ref_name is None and not any(n for _, n in sensors):
+            continue  # a rig of cameras rigcal does not know
+        in_rigs.update(n for n in [ref_name, *(n for _, n in sensors)] if n)
+        for sensor, name in sensors:
             if name is None:
-                continue
-            cam_from_rig = poses.cam_from_rig(rig.world_from_camera[name], world_from_ref)
-            colmap_rig.set_sensor_from_rig(sensor, rigid3d(cam_from_rig))
-            changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
+                unknown[int(sensor.id)] = int(rig_id)
+            elif ref_name is None:
+                left[name] = (f"the reference sensor of its COLMAP rig {rig_id} (camera {colmap_rig.ref_sensor_id.id}) matches no "
+                              "calibrated camera's image prefix; its pose there is left as it was")
+            elif ref_name in uncalibrated:
+                left[name] = (f"the reference sensor of its COLMAP rig {rig_id} is camera '{ref_name}', which rigcal could not "
+                              "calibrate; its pose there is left as it was")
+            elif name in uncalibrated:
+                left[name] = "rigcal could not calibrate it; its pose there is left as it was"
+            else:
+                cam_from_rig = poses.cam_from_rig(rig.world_from_camera[name], rig.world_from_camera[ref_name])
+                colmap_rig.set_sensor_from_rig(sensor, rigid3d(cam_from_rig))
+                changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
+    for name in rig.names:
+        if name not in in_rigs and name not in uncalibrated:
+            left[name] = f"no image of the model starts with '{name}/'" if name not in ids else "it is in no rig of the model"
+    _check_writable(model_dir)
     if not changed:
-        raise InputError("no rig in the model holds two of the calibrated cameras", file=model_dir, field="rigs")
-    return ColmapUpdate(model, changed)
+        by_why: dict[str, list[str]] = {}
+        for n, w in left.items():
+            by_why.setdefault(w, []).append(n)
+        why = "; ".join(f"{', '.join(ns)}: {w}" for w, ns in by_why.items()) or "no rig in the model holds two of the calibrated cameras"
+        raise InputError(f"no sensor pose in the model can be updated ({why})", file=model_dir, field="rigs")
+    return ColmapUpdate(model, changed, left, unknown)
+
+
+def _check_writable(model_dir: Path) -> None:
+    """The model's directory takes new files (what the backup and the update need), tried, not guessed."""
+    try:
+        with tempfile.TemporaryFile(dir=model_dir):
+            pass
+    except OSError as exc:
+        raise InputError(f"cannot be written ({exc.strerror or exc}); it was not changed", file=model_dir) from None
 
 
 def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = None) -> dict:
@@ -277,7 +325,7 @@ def apply_colmap_update(update: ColmapUpdate, backup_root: str | Path | None = N
     finally:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
-    return {"backup": str(backup), "sensors": update.sensors}
+    return {"backup": str(backup), "sensors": update.sensors, "left": update.left, "unknown": update.unknown}
 
 
 def _check_staged_sizes(staging: Path, originals: list[Path]) -> None:
@@ -304,7 +352,7 @@ def _new_backup_dir(root: Path) -> Path:
     raise InputError("has 999 backups from this second already", file=root)
 
 
-def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None) -> dict:
-    """Set every known camera's ``sensor_from_rig`` in the model's rigs, backing the model up first
+def update_colmap_model(model_dir: str | Path, rig: Rig, backup_root: str | Path | None = None, uncalibrated: Iterable[str] = ()) -> dict:
+    """Set every calibrated camera's ``sensor_from_rig`` in the model's rigs, backing the model up first
     (:func:`plan_colmap_update`, then :func:`apply_colmap_update`)."""
-    return apply_colmap_update(plan_colmap_update(model_dir, rig), backup_root)
+    return apply_colmap_update(plan_colmap_update(model_dir, rig, uncalibrated), backup_root)
