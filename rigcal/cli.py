@@ -292,8 +292,8 @@ def validate(
         table.add_column(col, justify="left" if col in ("camera", "verdict") else "right", overflow="fold")
     for name, c in result.cameras.items():
         verdict = _styled(c["holds"], "holds" if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
-        table.add_row(name, f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}",
-                      str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
+        figures = (f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}") if "correction_rotation_deg" in c else ("–", "–")
+        table.add_row(name, *figures, str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
     if output is not None:
         out.print(f"validation: {write_validation(Path(output) / REPLAY_FILES['validation'], result)}")
@@ -350,12 +350,16 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         for kind, path in write_replay(output, replay).items():
             out.print(f"{kind:>12}: {path}")
     if replay.holds:
-        out.print("[green]the calibration holds over the whole recording[/green]")
+        end = replay.windows[-1]["end_s"]
+        out.print(f"[green]the calibration holds over the recording, up to about {replay.checked_to_s:.1f} s of {end:.1f} s[/green] "
+                  "(a move after the middle of the last window would not show in its pooled frames)")
     _say_not_checked_along(replay.blind, " in the last window")
     if replay.holds:
         return
     for name, m in replay.moved.items():
-        out.print(f"[red]camera '{name}' moved at about {m['since_s']:.1f} s: {', '.join(m['why'])}[/red]")
+        after, by = m["between_s"]
+        when = f"was off in the first window (by about {by:.1f} s)" if after is None else f"moved between about {after:.1f} and {by:.1f} s"
+        out.print(f"[red]camera '{name}' {when}: {', '.join(m['why'])}[/red]")
     for name in replay.unchecked:
         why = next((w["cameras"][name]["why"] for w in reversed(replay.windows) if name in w["cameras"]), None) or ["no frames"]
         out.print(f"[yellow]camera '{name}' could not be checked: {', '.join(why)}[/yellow]")

@@ -23,7 +23,7 @@ from .io.mcap.collect import ChunkCache
 import numpy as np
 
 from . import poses
-from .validate import Tolerances, unresolved, moved_reasons, validate, validation_document
+from .validate import Tolerances, absent_cameras, moved_reasons, unresolved, validate, validation_document
 
 
 @dataclass
@@ -37,6 +37,7 @@ class Replay:
     # them: there only the initial calibration's prior held them, and a move is named only if it shows in every
     # window from some window to the last, so a move along those axes would not show.
     blind: dict[str, list[str]] = field(default_factory=dict)
+    checked_to_s: float | None = None  # the last window's middle: a move after it would not show (pooled frames)
 
     @property
     def holds(self) -> bool:
@@ -44,7 +45,8 @@ class Replay:
         return not self.moved and not self.unchecked
 
     def to_json(self) -> dict:
-        return validation_document(self.moved, self.unchecked, self.warnings, not_checked_along=self.blind, windows=self.windows)
+        return validation_document(self.moved, self.unchecked, self.warnings, not_checked_along=self.blind,
+                                   checked_to_s=self.checked_to_s, windows=self.windows)
 
 
 class FirstSeen(NamedTuple):
@@ -122,6 +124,21 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             shift = np.median([(undo @ now.refined[m])[:3, 3] - first[m].pose[:3, 3] for m in along], axis=0)
             undo[:3, 3] -= shift
             left = {m: _change(first[m].pose, undo @ now.refined[m]) for m in along}
+            # Which explains the changes with fewer cameras moved: the reference (and whatever is left moved with
+            # its move taken out), or the cameras that changed? Of three besides the reference, two knocked alike
+            # (on one mount, say) had been taken for its move: the untouched third named "rotated by 0.88°,
+            # shifted by 81.6 mm", a knocked one said to hold. Equally few: the data cannot tell which.
+            own = {m: floor + tol.change_sigma_share * sigma[m] for m in along}
+            changed = [m for m in along if np.any(np.abs(along[m]) > own[m])]
+            left_moved = [m for m in along if np.any(np.abs(left[m]) > own[m])]
+            if len(left) > 2 and len(changed) < 1 + len(left_moved):
+                return moved
+            if len(left) > 2 and len(changed) == 1 + len(left_moved):
+                why = (f"either {', '.join(changed)} moved since {first[reference].start_s:.1f} s, or the reference "
+                       f"{reference}{''.join(', ' + m for m in left_moved)} did: the data cannot tell which")
+                moved.update({m: Change(True, change[m], why) for m in {*changed, *left_moved}})
+                moved[reference] = Change(True, np.r_[-turned, np.zeros(3)], why)
+                return moved
             moved.update(judged(left) if len(left) > 2 else _judged_as_a_pair(left, floor, sigma, tol))
             axis = int(np.argmax(np.abs(turned)))
             moved[reference] = Change(
@@ -341,12 +358,21 @@ def replay_validate(
             last = checked[-1]["cameras"][name]
             moved[name] = {
                 "since_s": checked[since]["start_s"],
-                # By how much: the change since the first window, or the correction if it was off from the start.
+                # A window's pooled frames show a move that covers most of it: it came after the middle of the last
+                # window that held (None: it was off in the first) and before the middle of the first that did not.
+                "between_s": [None if since == 0 else _middle(checked[since - 1]), _middle(checked[since])],
+                # By how much: the change since the first window, or the correction if it was off from the start;
+                # and how far off the calibration it is in the last window.
                 "rotation_deg": last["change_rotation_deg"] if since > 0 else last["correction_rotation_deg"],
                 "translation_mm": last["change_translation_mm"] if since > 0 else last["correction_translation_mm"],
+                "correction_rotation_deg": last["correction_rotation_deg"],
+                "correction_translation_mm": last["correction_translation_mm"],
                 "why": last["why"],
             }
     unchecked = [n for n in names if n not in first and n not in moved]
+    if missing := absent_cameras(calibration, seen):
+        warnings.append(f"the recording has no frames of camera(s) {', '.join(missing)} of the calibration: they are unchecked")
+        unchecked += missing
     blind = {}
     for name in (n for n in names if n in first and n not in moved):
         seen = [w["cameras"][name] for w in results if w["cameras"].get(name, {}).get("holds") is not None]
@@ -363,10 +389,17 @@ def replay_validate(
     others = [n for n in names if n != calibration.reference]
     if others and set(others) <= set(moved):
         warnings.append(
+            f"every camera, the reference '{calibration.reference}' too, appears to have moved: is the calibration of this rig?"
+            if calibration.reference in moved else
             f"every camera except the reference '{calibration.reference}' appears to have moved: "
             "more likely the reference camera itself moved"
         )
-    return Replay(results, moved, warnings, unchecked, tol, blind)
+    return Replay(results, moved, warnings, unchecked, tol, blind, checked_to_s=_middle(results[-1]))
+
+
+def _middle(window: dict) -> float:
+    """The middle of a window (seconds): a move after it does not show in the window's pooled frames."""
+    return round((window["start_s"] + window["end_s"]) / 2, 3)
 
 
 def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:

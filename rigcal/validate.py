@@ -160,12 +160,48 @@ def validate(
             entry["why"] = [coarse or f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
             unchecked.append(name)
         cameras[name] = entry
+    if snapshot:  # (a replay judges what no window had by itself)
+        for name in absent_cameras(calibration, dataset.rig.names):
+            cameras[name] = {"holds": None, "why": ["no frames of it in the data"], "flags": []}
+            unchecked.append(name)
     pairs = [
         {k: e.get(k) for k in ("source", "target", "accepted", "reason", "rmse_mm", "fitness", "overlap") if k in e}
         for e in (icp.edges if icp else [])
     ]
-    warnings = [w.message for w in result.warnings]
+    warnings = intrinsics_mismatch(calibration, dataset) + [w.message for w in result.warnings]
     return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+
+
+def absent_cameras(calibration: Calibration, names) -> list[str]:
+    """The calibration's cameras the data has no frames of: nothing checks them, so the calibration cannot be
+    said to hold for them (a rig's calibration validated on a recording of part of it)."""
+    return [n for n in calibration.world_from_sensor if n not in set(names)]
+
+
+INTRINSICS_MISMATCH = 0.02  # relative difference of fx, fy, cx, cy per image size that is no rounding
+
+
+def intrinsics_mismatch(calibration: Calibration, dataset: Dataset) -> list[str]:
+    """A warning per camera whose intrinsics differ from the calibration's, each relative to its image size (the
+    same camera at another resolution matches): a calibration of another rig, or of a camera since replaced.
+    Extrinsics are checked all the same; it is for the person to say which file belongs to which rig."""
+    out = []
+    for name, sensor in dataset.rig.sensors.items():
+        entry = calibration.extra.get("sensor_entries", {}).get(name) or {}
+        k, width, height = entry.get("intrinsics"), entry.get("width"), entry.get("height")
+        if not isinstance(k, dict) or not all(isinstance(v, (int, float)) and v > 0 for v in (width, height)):
+            continue  # the calibration does not say
+        try:
+            theirs = np.array([k["fx"] / width, k["fy"] / height, k["cx"] / width, k["cy"] / height], dtype=float)
+        except (KeyError, TypeError):
+            continue
+        i = sensor.intrinsics
+        ours = np.array([i.fx / i.width, i.fy / i.height, i.cx / i.width, i.cy / i.height])
+        if np.any(np.abs(ours - theirs) > INTRINSICS_MISMATCH * np.maximum(np.abs(theirs), 1e-9)):
+            out.append(f"camera '{name}': the data's intrinsics (fx {i.fx:.1f}, cx {i.cx:.1f} at {i.width}×{i.height}) are not "
+                       f"the calibration's (fx {k['fx']:.1f}, cx {k['cx']:.1f} at {width}×{height}): is the calibration of this "
+                       "rig, with these cameras?")
+    return out
 
 
 GROUND_UNSEEN = ("ry", "tx", "tz")  # world axes levelling on the floor cannot see

@@ -65,6 +65,13 @@ def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     doc = json.loads((tmp_path / "validation.json").read_text())
     assert list(doc["moved"]) == ["cam2"]
     assert doc["moved"]["cam2"]["since_s"] == pytest.approx(doc["windows"][1]["start_s"])
+    # When: after the middle of the window that held, before the middle of the first that did not (pooled frames
+    # show a move that covers most of a window; "moved at about" the second window's start said more than it knew).
+    w0, w1 = doc["windows"]
+    assert doc["moved"]["cam2"]["between_s"] == pytest.approx([(w0["start_s"] + w0["end_s"]) / 2, (w1["start_s"] + w1["end_s"]) / 2], abs=1e-3)
+    assert doc["moved"]["cam2"]["correction_rotation_deg"] == w1["cameras"]["cam2"]["correction_rotation_deg"]
+    out = " ".join(capsys.readouterr().out.split())
+    assert f"camera 'cam2' moved between about {doc['moved']['cam2']['between_s'][0]:.1f} and" in out
     # By how much: the knock turned cam2 by 1° about its own centre and moved that centre by 20 mm
     # (the translation of now·first⁻¹ would add the turn's lever arm about the world origin).
     assert doc["moved"]["cam2"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)
@@ -117,6 +124,40 @@ def test_a_camera_the_data_cannot_check_does_not_hold(files, tmp_path, capsys):
     assert "could not check: cam1" in capsys.readouterr().out
 
 
+def test_a_snapshot_says_the_calibrations_cameras_it_has_no_data_of_are_unchecked(files, tmp_path, capsys):
+    """A camera of the calibration the data lacks was passed over in silence and the verdict "holds" (exit 0)."""
+    depth, truth, _ = files
+    doc = json.loads(truth.read_text())
+    doc["sensors"]["cam9"] = doc["sensors"]["cam1"]
+    (tmp_path / "more.json").write_text(json.dumps(doc))
+    assert main(["validate", str(depth), "--calibration", str(tmp_path / "more.json"), "-o", str(tmp_path), "-q"]) == 1
+    out = json.loads((tmp_path / "validation.json").read_text())
+    assert out["verdict"] == "unchecked" and out["unchecked"] == ["cam9"] and out["moved"] == []
+    assert out["cameras"]["cam9"] == {"holds": None, "why": ["no frames of it in the data"], "flags": []}
+    assert "could not check: cam9" in capsys.readouterr().out
+
+
+def test_intrinsics_that_are_not_the_calibrations_are_a_warning(files, tmp_path):
+    """fx halved (another camera, or the calibration of another rig) passed without a word; the same camera at
+    another resolution (every figure scaled with the image) is no mismatch."""
+    from rigcal.io.calibration import read_calibration
+    from rigcal.io.hdf5 import read_depth_file
+    from rigcal.validate import intrinsics_mismatch
+
+    depth, truth, _ = files
+    dataset = read_depth_file(depth)
+    assert intrinsics_mismatch(read_calibration(truth), dataset) == []
+    doc = json.loads(truth.read_text())
+    doc["sensors"]["cam2"]["intrinsics"]["fx"] /= 2
+    for name in ("cam1", "cam3"):  # at half the resolution
+        entry = doc["sensors"][name]
+        entry["intrinsics"] = {k: v / 2 for k, v in entry["intrinsics"].items()}
+        entry["width"], entry["height"] = entry["width"] // 2, entry["height"] // 2
+    (tmp_path / "other.json").write_text(json.dumps(doc))
+    warnings = intrinsics_mismatch(read_calibration(tmp_path / "other.json"), dataset)
+    assert len(warnings) == 1 and warnings[0].startswith("camera 'cam2': the data's intrinsics (fx ") and "of this rig" in warnings[0]
+
+
 def test_a_calibration_without_every_camera_is_refused(files, tmp_path, capsys):
     depth, truth, _ = files
     doc = json.loads(truth.read_text())
@@ -136,12 +177,16 @@ def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, t
     filter_mcap(full, late, lambda topic, t: not (topic.startswith("/cam1/") and "camera_info" not in topic and t < middle))
     truth = tmp_path / "truth.json"
     calibration = truth_json(scene)
-    calibration["sensors"]["cam9"] = calibration["sensors"]["cam1"]  # a camera the recording does not have: not judged
+    # A camera the recording does not have: nothing checks it, so the calibration cannot be said to hold for it
+    # (it was passed over, and the verdict "holds" was exit 0, which says every camera holds).
+    calibration["sensors"]["cam9"] = calibration["sensors"]["cam1"]
     truth.write_text(json.dumps(calibration))
     code = main(["validate", str(late), "--calibration", str(truth), "--windows", "4", "-o", str(tmp_path), "-q"])
     doc = json.loads((tmp_path / "validation.json").read_text())
-    assert code == 0 and doc["verdict"] == "holds" and doc["unchecked"] == [], doc["warnings"]
-    assert len(doc["warnings"]) == len(set(doc["warnings"])) and not any("cam9" in w for w in doc["warnings"])
+    assert code == 1 and doc["verdict"] == "unchecked" and doc["unchecked"] == ["cam9"] and not doc["moved"], doc["warnings"]
+    assert len(doc["warnings"]) == len(set(doc["warnings"])) and [w for w in doc["warnings"] if "cam9" in w] == [
+        "the recording has no frames of camera(s) cam9 of the calibration: they are unchecked"]
+    assert "camera 'cam9' could not be checked: no frames" in " ".join(capsys.readouterr().out.split())
     assert "cam1" not in doc["windows"][0]["cameras"] and "cam1" in doc["windows"][-1]["cameras"]
     assert any("no frames of camera(s) cam1" in w for w in doc["warnings"])
     assert (tmp_path / "validation.svg").read_text().startswith("<svg")
@@ -323,9 +368,32 @@ def test_a_knocked_reference_does_not_name_the_others_it_turned():
     before, after = _reference_turned(centres)
     moved = _moved_between(before, after)
     assert [n for n, c in moved.items() if c.moved] == ["cam0"], {n: c.change.round(1) for n, c in moved.items()}
-    # A camera knocked on top of the reference's turn is still named.
+    # A camera knocked on top of the reference's turn (back against it) is still named.
     after["cam2"] = _knocked(after["cam2"])
     assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam0", "cam2"]
+
+
+def test_two_cameras_knocked_alike_are_not_taken_for_the_reference():
+    """Of three cameras besides the reference two knocked alike (1° / 2 cm each, as on one mount): they were taken
+    for a common turn, the reference called moved, the untouched cam3 named "rotated by 0.88°, shifted by 81.6 mm"
+    and the knocked cam2 said to hold. The reference's move would leave three cameras moved (cam3 turned, the two
+    knocked ones off by their lever arms about it) against these two: the two are named. Where both explain the
+    data with as many cameras, all are named, saying the data cannot tell which."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before, _ = _reference_turned(centres)
+    after = {**before, "cam1": _knocked(before["cam1"]), "cam2": _knocked(before["cam2"])}
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam1", "cam2"]
+    # Knocked as about the reference's centre (no lever arm left once its turn is out): a tie.
+    _, turned = _reference_turned(centres, 1.0)
+    after = {**before, "cam1": turned["cam1"], "cam2": turned["cam2"]}
+    moved = _moved_between(before, after)
+    assert [n for n, c in moved.items() if c.moved] == ["cam0", "cam1", "cam2", "cam3"]
+    assert moved["cam3"].why == "either cam1, cam2 moved since 0.0 s, or the reference cam0, cam3 did: the data cannot tell which"
+    # Two of four besides the reference: no common turn, the two are named.
+    centres["cam4"] = [4.0, 1.5, 3.0]
+    before, _ = _reference_turned(centres)
+    after = {**before, **{n: _knocked(before[n]) for n in ("cam1", "cam2")}}
+    assert [n for n, c in _moved_between(before, after).items() if c.moved] == ["cam1", "cam2"]
 
 
 def test_a_camera_knocked_with_the_reference_of_a_three_camera_rig_is_not_missed():
@@ -493,7 +561,7 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
     calls = iter(range(2))
     _validate_replay(tmp_path / "rec.mcap", calibration, None, "icp", 2, None, "map", True)
     out = " ".join(capsys.readouterr().out.split())
-    assert "holds over the whole recording" in out and "camera 'cam2' is not checked along ry: nothing in the data ties it" in out
+    assert "holds over the recording, up to about" in out and "camera 'cam2' is not checked along ry: nothing in the data ties it" in out
     assert "in the last window" in out
 
 
