@@ -55,12 +55,16 @@ class CameraPoints:
 
 
 def flying_pixel_mask(depth: np.ndarray, relative_jump: float) -> np.ndarray:
-    """True where a pixel's depth differs from a 4-neighbour by more than ``relative_jump`` of itself."""
-    z = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    """True where a pixel's depth differs from a 4-neighbour by more than ``relative_jump`` of itself.
+
+    A neighbour without depth (NaN, ±inf, 0) is no evidence either way: taken as depth 0 it made every pixel
+    around a hole a flying pixel, and 10 % of scattered holes cost a camera its floor (30 % every camera's).
+    """
+    z = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
     bad = np.zeros(z.shape, dtype=bool)
     limit = relative_jump * z
     for axis in (0, 1):
-        diff = np.abs(np.diff(z, axis=axis))
+        diff = np.abs(np.diff(z, axis=axis))  # NaN next to a hole: compares False
         lo = [slice(None)] * 2
         hi = [slice(None)] * 2
         lo[axis], hi[axis] = slice(0, -1), slice(1, None)
