@@ -99,6 +99,9 @@ def _corrupt(path, edit):
         (lambda f: f["cameras/cam2/intrinsics"].__setitem__((0, 0), np.nan), "cam2", "intrinsics"),
         (lambda f: f["cameras/cam0/intrinsics"].__setitem__((1, 1), -3.0), "cam0", "intrinsics"),
         (lambda f: f["cameras/cam1"].attrs.__setitem__("depth_units", "furlongs"), "cam1", "depth_units"),
+        # Units that disagree with the values ended in "no camera sees a usable floor" (exit 3).
+        (lambda f: f["cameras/cam1"].attrs.__setitem__("depth_units", "millimeters"), "cam1", "depth_units"),
+        (lambda f: f["cameras/cam2/pooled_depth"].__setitem__(Ellipsis, 1000.0 * f["cameras/cam2/pooled_depth"][...]), "cam2", "depth_units"),
         (lambda f: f["cameras/cam0"].attrs.__delitem__("width"), "cam0", "width"),
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].create_dataset("pooled_depth", data=np.ones((3, 3)))), "cam2", "pooled_depth"),
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].__delitem__("raw_frames")), "cam2", "pooled_depth"),

@@ -111,7 +111,7 @@ def test_bad_stage_config_names_the_field(third_party, make_rig, tmp_path):
         rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"icp": {"bogus": 1}})
     # A value of the wrong JSON type is not coerced: true is no band height, "no" no switch, "1" no count.
     for section, field in (({"band": {"band_height": True}}, "band_height"), ({"coarse": {"enabled": "no"}}, "enabled"),
-                           ({"rounds": "1"}, "rounds")):
+                           ({"rounds": "1"}, "rounds"), ({"band": {"voxel_size": 1e-9}}, "voxel_size")):  # (a traceback)
         with pytest.raises(InputError, match=field):
             rigcal.refine(Dataset(rig, observations, Path("mem")), stage="shift", config={"icp": section})
     with pytest.raises(InputError, match=r"ground\.seed"):

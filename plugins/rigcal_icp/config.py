@@ -44,7 +44,10 @@ class BandConfig(_Strict):
     depth_bias_px: float = Field(
         0.03, ge=0, description="expected smooth disparity bias of the cameras, pixels (sets each edge's systematic error floor)"
     )
-    voxel_size: float = Field(0.04, gt=0, description="voxel grid of the finest registration level, metres")
+    voxel_size: float = Field(
+        0.04, ge=0.005, description="voxel grid of the finest registration level, metres (at least 5 mm: finer is finer than "
+        "the pooled pixels, and 1e-9 ended in a traceback)"
+    )
     normal_radius: float = Field(0.10, gt=0, description="radius of the neighbourhood used for normals and planarity, metres")
     normal_max_nn: int = Field(30, ge=5, description="at most this many neighbours for a normal (hybrid radius / k-NN search)")
     max_surface_variation: float = Field(

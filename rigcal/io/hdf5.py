@@ -21,6 +21,7 @@ from .atomic import atomic_path
 FORMAT = "depth"
 VERSION = 1
 UNIT_SCALE = {"meters": 1.0, "millimeters": 1e-3}
+PLAUSIBLE_MEDIAN_DEPTH_M = (0.1, 50.0)  # a camera's median depth, metres: outside it the file's depth_units are wrong
 
 
 def _h5_reason(exc: Exception) -> str:
@@ -97,6 +98,19 @@ class _CameraReader:
             raise self.fail(key, f"expected shape ({want}), found {ds.shape}")
         return ds
 
+    def _check_units(self, depth: np.ndarray, units: str, stated: bool) -> None:
+        """Depth in other units than the file says (metres read as millimetres, or the reverse) ended in "no camera
+        sees a usable floor": every pixel fell outside the working range. A median no room camera sees is an error."""
+        sample = depth[::4, ::4]
+        if not np.isfinite(sample).any():
+            return
+        median = float(np.nanmedian(sample))
+        if not PLAUSIBLE_MEDIAN_DEPTH_M[0] <= median <= PLAUSIBLE_MEDIAN_DEPTH_M[1]:
+            lo, hi = PLAUSIBLE_MEDIAN_DEPTH_M
+            other = "millimeters" if median > hi else "meters"
+            raise self.fail("attribute 'depth_units'", f"{units!r}{'' if stated else ' (the default)'} makes the median depth "
+                            f"{median:.4g} m, which no depth camera in a room sees ({lo:g}–{hi:g} m): are the values in {other}?")
+
     def read(self) -> tuple[Sensor, DepthObservation, np.ndarray | None]:
         width, height = self.attr_int("width"), self.attr_int("height")
         units = _attr_str(self.group.attrs.get("depth_units", "meters"))
@@ -154,6 +168,7 @@ class _CameraReader:
             raise self.fail("pooled_depth", "missing, and there are no raw_frames/depth_map to pool")
 
         depth = np.where(np.isfinite(depth) & (depth > 0), depth * np.float32(scale), np.float32(np.nan))
+        self._check_units(depth, units, "depth_units" in self.group.attrs)
 
         pose_ds = self.dataset("world_from_camera", (4, 4), required=False)
         world_from_camera = None
