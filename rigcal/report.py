@@ -135,6 +135,9 @@ def _band_cloud(result, rig, name: str, voxel: float = 0.04, normals: bool = Tru
     pts = result.band_points(name, rig, max_points=1000)  # a few thousand points: plenty for a histogram
     if not len(pts):
         return None
+    # About the reference camera, the same origin for every camera of the rig: small_gicp's voxel keys cover about
+    # ±40 km of world coordinates, and a rig in a map's (50 km out) lost its residual figures to a stream of warnings.
+    pts = pts - rig.world_from_camera[rig.reference][:3, 3]
     cloud = small_gicp.voxelgrid_sampling(small_gicp.PointCloud(pts), voxel)  # one thread: the same points every run
     threads = os.cpu_count() or 1  # the tree and the normals are the same on any number
     tree = small_gicp.KdTree(cloud, num_threads=threads)

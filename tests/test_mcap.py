@@ -613,7 +613,8 @@ def test_knock_pose_turns_about_world_up():
 
 def test_export_writes_tf_and_band_cloud_atomically(scene, tmp_path):
     rng = np.random.default_rng(0)
-    band = {"cam0": rng.uniform(-2, 2, (50, 3)), "cam2": rng.uniform(-2, 2, (20, 3))}
+    # cam2 as in a map's coordinates (UTM-like): float32 stepped them by 0.5 m.
+    band = {"cam0": rng.uniform(-2, 2, (50, 3)), "cam2": rng.uniform(-2, 2, (20, 3)) + [5e5, 0.0, 5e6]}
     out = export_mcap(tmp_path / "result.mcap", scene.truth, band, stamp_ns=123)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result.mcap"]
     with open(out, "rb") as f:
@@ -629,7 +630,8 @@ def test_export_writes_tf_and_band_cloud_atomically(scene, tmp_path):
     cloud = msgs["/rigcal/band"]
     assert cloud.header.frame_id == "map" and cloud.width == 70
     assert [f.name for f in cloud.fields] == ["x", "y", "z", "camera"]
-    pts = np.frombuffer(cloud.data, dtype=np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("camera", "<f4")]))
+    assert [(f.offset, f.datatype) for f in cloud.fields] == [(0, 8), (8, 8), (16, 8), (24, 7)]  # FLOAT64 x y z, FLOAT32
+    pts = np.frombuffer(cloud.data, dtype=np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("camera", "<f4")]))
     xyz = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(float)
     back = xyz @ RIGCAL_FROM_ROS[:3, :3].T  # Z-up in the file, rigcal Y-up here
     np.testing.assert_allclose(back, np.concatenate([band["cam0"], band["cam2"]]), atol=1e-6)

@@ -10,6 +10,7 @@ import pytest
 
 import rigcal
 import rigcal.report
+from rigcal import poses
 from rigcal.pipeline import write_outputs
 from rigcal.rig import Dataset
 from rigcal.synth import SynthConfig, generate
@@ -44,6 +45,11 @@ def test_residual_histograms_show_the_refinement_helped():
     assert len(after) > 500
     assert np.median(after) < 0.6 * np.median(before)
     assert "cam0 → cam1" in rigcal.report.residual_histograms(result)
+    # The same rig in a map's coordinates, 50 km out: the same residuals (small_gicp's voxel keys ran out there,
+    # and the figures were lost to a stream of warnings).
+    far = {n: poses.make_pose(np.eye(3), [5e4, 0.0, -3e4]) @ p for n, p in result.rig.world_from_camera.items()}
+    moved = {n: _band_cloud(result, result.rig.with_poses(far), n) for n in result.rig.names}
+    np.testing.assert_allclose(pair_distances(moved, "cam0", "cam1"), after, atol=1e-6)
 
 
 def test_report_says_what_to_check(report):

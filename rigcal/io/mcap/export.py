@@ -56,7 +56,8 @@ def export_mcap(
 
 
 def _cloud(band_points: dict[str, np.ndarray], names: list[str], frame: str, stamp_ns: int) -> dict:
-    dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("camera", "<f4")])
+    # Coordinates as float64: the world may be a map's (UTM-like: 5e6 m), where float32 steps by 0.5 m.
+    dtype = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("camera", "<f4")])
     parts = []
     for name, pts in band_points.items():
         pts = np.asarray(pts, dtype=float).reshape(-1, 3)
@@ -67,7 +68,8 @@ def _cloud(band_points: dict[str, np.ndarray], names: list[str], frame: str, sta
         rec["camera"] = float(names.index(name)) if name in names else -1.0
         parts.append(rec)
     cloud = np.concatenate(parts) if parts else np.empty(0, dtype=dtype)
-    fields = [{"name": n, "offset": 4 * i, "datatype": 7, "count": 1} for i, n in enumerate(dtype.names)]
+    kinds = {"<f8": 8, "<f4": 7}  # sensor_msgs/PointField FLOAT64, FLOAT32
+    fields = [{"name": n, "offset": dtype.fields[n][1], "datatype": kinds[dtype.fields[n][0].str], "count": 1} for n in dtype.names]
     return {
         "header": ros_header(frame, stamp_ns),
         "height": 1,
