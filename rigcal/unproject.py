@@ -55,22 +55,33 @@ class CameraPoints:
 
 
 def flying_pixel_mask(depth: np.ndarray, relative_jump: float) -> np.ndarray:
-    """True where a pixel's depth differs from a 4-neighbour by more than ``relative_jump`` of itself.
+    """True where a pixel's depth differs from a 4-neighbour by more than ``relative_jump`` of itself, or where a
+    hole (NaN, ±inf, 0) at least two pixels deep lies beside it.
 
-    A neighbour without depth (NaN, ±inf, 0) is no evidence either way: taken as depth 0 it made every pixel
-    around a hole a flying pixel, and 10 % of scattered holes cost a camera its floor (30 % every camera's).
+    A hole's border is unsure ground (occlusions, grazing incidence): dropping it helps (furnished and bare, HD720
+    from 3°/10 cm, seeds 1-3: up to 0.03° and 6 mm better than keeping it). A single-pixel hole is not (scattered
+    holes, as a confidence threshold leaves on a plain floor): taken as depth 0, every pixel around it was
+    dropped, and 10 % of scattered holes cost a 640×360 camera its floor, 30 % every camera's.
     """
-    z = np.where(np.isfinite(depth) & (depth > 0), depth, np.nan).astype(np.float32)
+    valid = np.isfinite(depth) & (depth > 0)
+    z = np.where(valid, depth, 0.0).astype(np.float32)
     bad = np.zeros(z.shape, dtype=bool)
     limit = relative_jump * z
+    hole = ~valid
     for axis in (0, 1):
-        diff = np.abs(np.diff(z, axis=axis))  # NaN next to a hole: compares False
+        diff = np.abs(np.diff(z, axis=axis))
         lo = [slice(None)] * 2
         hi = [slice(None)] * 2
         lo[axis], hi[axis] = slice(0, -1), slice(1, None)
-        bad[tuple(lo)] |= diff > limit[tuple(lo)]
-        bad[tuple(hi)] |= diff > limit[tuple(hi)]
-    return bad
+        jump = diff > limit[tuple(lo)]
+        jump_hi = diff > limit[tuple(hi)]
+        # A hole one pixel deep along this axis (a valid pixel right beyond it) is no jump.
+        thin = hole & ~np.roll(hole, 1, axis=axis) & ~np.roll(hole, -1, axis=axis)
+        jump &= ~thin[tuple(hi)]  # the pixel at lo, its neighbour at hi a thin hole
+        jump_hi &= ~thin[tuple(lo)]
+        bad[tuple(lo)] |= jump
+        bad[tuple(hi)] |= jump_hi
+    return bad & valid
 
 
 def depth_sigma(z: np.ndarray, fx: float, baseline_m: float, disparity_noise_px: float) -> np.ndarray:

@@ -498,17 +498,22 @@ def test_refit_uncertainty_matches_the_spread_over_noise_draws():
     assert 0.75 < offset_sigma / offset_spread < 1.35
 
 
-def test_a_hole_makes_no_flying_pixels_around_it():
-    """A pixel without depth beside a good one is no depth jump: taken as depth 0, every pixel around a hole was a
-    flying pixel, and 10 % of scattered holes cost a 640×360 camera its floor (0.46° / 57 mm), 30 % every camera's."""
+def test_a_hole_one_pixel_deep_makes_no_flying_pixels_around_it():
+    """A single-pixel hole beside a good pixel is no depth jump: taken as depth 0, every pixel around a hole was a
+    flying pixel, and 10 % of scattered holes cost a 640×360 camera its floor (0.46° / 57 mm), 30 % every camera's.
+    A hole's border stays unsure ground where the hole is deeper (occlusions, grazing incidence)."""
     from rigcal.unproject import flying_pixel_mask
 
     v, u = np.mgrid[0:90, 0:160]
     depth = (2.0 + 0.002 * u + 0.004 * v).astype(np.float32)  # a smooth slope: no jump anywhere
-    holes = np.random.default_rng(0).random(depth.shape) < 0.3
+    holes = (v % 2 == 0) & (u % 2 == 0) & (np.random.default_rng(0).random(depth.shape) < 0.8)  # 20 %, none touching
     for hole in (np.nan, 0.0, np.inf, -np.inf):
         holed = np.where(holes, np.float32(hole), depth)
         assert not flying_pixel_mask(holed, 0.03).any()
+    blob = depth.copy()
+    blob[40:44, 60:64] = np.nan  # four pixels deep
+    mask = flying_pixel_mask(blob, 0.03)
+    assert mask[39, 60:64].all() and mask[44, 60:64].all() and mask[40:44, 59].all() and mask.sum() == 16
     step = depth.copy()
     step[:, 80:] += 1.0  # a real jump between two valid pixels still is one
     assert flying_pixel_mask(np.where(holes, np.nan, step), 0.03)[:, 79:81].any()

@@ -918,21 +918,27 @@ def test_stage_hd720_noise_free_meets_the_target(rot, trans):
 
 def test_basin_from_3deg_10cm_comes_close_to_starting_at_the_truth():
     """From ArUco's worst case (3°/10 cm) the result is nearly what starting at the truth gives: the second
-    round measures every pair again where the first pose graph put it. Measured: 1.27× in rotation, 0.91× in
-    translation (one round only: 1.46× / 1.55×)."""
+    round measures every pair again where the first pose graph put it. Summed over three furnished scenes
+    (seeds 1-3), as one scene's ratio is mostly the band sampling's: which pixels border a depth hole swung
+    seed 1's translation ratio from 0.87 to 1.51 while the three together went from 0.90 to 1.02. Measured:
+    0.96× in rotation, 1.02× in translation (seed 1 alone with one round only: 1.46× / 1.55×)."""
     from rigcal.synth import SynthConfig, generate
     from rigcal_ground import GroundStage
 
-    scene = generate(SynthConfig(scene="furnished", noise="realistic", frames=2, init_rotation_deg=3.0, init_translation_m=0.10, seed=1))
+    start, truth = np.zeros(2), np.zeros(2)
+    for seed in (1, 2, 3):
+        scene = generate(SynthConfig(scene="furnished", noise="realistic", frames=2, init_rotation_deg=3.0, init_translation_m=0.10, seed=seed))
 
-    def refined(rig):
-        ctx = StageContext(Dataset(rig, scene.observations, Path("synthetic")))
-        GroundStage().run(ctx, GroundStage.Config())
-        IcpStage().run(ctx, IcpConfig())
-        return _worst(ctx, scene)
+        def refined(rig):
+            ctx = StageContext(Dataset(rig, scene.observations, Path("synthetic")))
+            GroundStage().run(ctx, GroundStage.Config())
+            IcpStage().run(ctx, IcpConfig())
+            e = _worst(ctx, scene)
+            return np.array([e.rotation_deg, e.translation_mm])
 
-    start, truth = refined(scene.initial), refined(scene.truth)
-    assert start.rotation_deg < 1.35 * truth.rotation_deg and start.translation_mm < 1.2 * truth.translation_mm
+        start += refined(scene.initial)
+        truth += refined(scene.truth)
+    assert start[0] < 1.2 * truth[0] and start[1] < 1.2 * truth[1], (start, truth)
 
 
 @pytest.mark.parametrize(
