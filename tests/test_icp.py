@@ -1068,3 +1068,24 @@ def test_voxel_keys_tell_every_cell_apart_far_from_the_origin(offset):
     points = np.random.default_rng(0).uniform(-3.0, 3.0, (20000, 3)) + offset
     cells = np.unique(np.floor(points / 0.04).astype(np.int64), axis=0)
     assert len(np.unique(_voxel_keys(points, 0.04))) == len(cells)
+
+
+def test_a_camera_tied_to_the_reference_on_no_axis_is_left_unchanged():
+    """cam1's intrinsics halved (bad input): it saw no consistent floor, its one accepted edge was weak on every
+    axis, and the pose graph still moved it by 4.5° / 109 mm (1.35° off -> 4.9°), with the warning that it was
+    "no better than that calibration". Tied to the reference on no axis, it is left as the ground stage put it."""
+    from dataclasses import replace
+
+    import rigcal
+    from rigcal.synth import SynthConfig, generate
+
+    scene = generate(SynthConfig(scene="furnished", width=640, height=360, frames=2, seed=0))
+    s = scene.initial.sensors["cam1"]
+    i = s.intrinsics
+    bad = replace(s, intrinsics=Intrinsics(i.fx / 2, i.fy / 2, i.cx / 2, i.cy / 2, i.width, i.height))
+    rig = replace(scene.initial, sensors={**scene.initial.sensors, "cam1": bad})
+    result = rigcal.refine(Dataset(rig, scene.observations, Path("mem")), stage="icp")
+    assert "icp_unconnected" in result.flags["cam1"] and "cam1" in result.uncalibrated
+    assert result.correction("cam1") == (0.0, 0.0)  # the ground stage could not level it either
+    assert any("tie it to the reference 'cam0' on no axis" in w.message for w in result.warnings)
+    assert all(result.flags[n] == [] for n in ("cam2", "cam3"))

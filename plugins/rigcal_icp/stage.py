@@ -308,6 +308,22 @@ class IcpStage:
         ctx.uncertainty[ref] = {"rotation_deg": [0.0, 0.0, 0.0], "translation_mm": [0.0, 0.0, 0.0]}
         report.cameras.setdefault(ref, {})["status"] = "reference"
         for name in result.solved:
+            tied = np.sqrt(np.clip(np.diag(result.tied[name]), 0.0, None))  # what the edges alone tie to the reference
+            weak = [a for a, s in zip(("rx", "ry", "rz"), np.degrees(tied[:3])) if s > g.observed_max_rotation_deg]
+            weak += [a for a, s in zip(("tx", "ty", "tz"), 1000.0 * tied[3:]) if s > g.observed_max_translation_mm]
+            if len(weak) == len(AXES):
+                # Tied on no axis, a camera is only pulled about by weak edges (a camera with wrong intrinsics moved
+                # 4.4° / 97 mm by one, from 1.35° off to 4.9°, and was called "no better than that calibration").
+                ctx.flag(name, "icp_unconnected")
+                report.failed.append(name)
+                report.cameras.setdefault(name, {})["status"] = "unconnected"
+                ctx.warn(
+                    STAGE,
+                    f"camera '{name}': the accepted edges tie it to the reference '{ref}' on no axis (every std beyond "
+                    f"{g.observed_max_rotation_deg:g}° / {g.observed_max_translation_mm:g} mm); it was left as the ground stage put it",
+                    name,
+                )
+                continue
             before = ctx.rig.world_from_camera[name]
             after = result.poses[name]
             ctx.set_pose(name, after)
@@ -330,9 +346,6 @@ class IcpStage:
                     "std_translation_mm": ctx.uncertainty[name]["translation_mm"],
                 }
             )
-            tied = np.sqrt(np.clip(np.diag(result.tied[name]), 0.0, None))  # what the edges alone tie to the reference
-            weak = [a for a, s in zip(("rx", "ry", "rz"), np.degrees(tied[:3])) if s > g.observed_max_rotation_deg]
-            weak += [a for a, s in zip(("tx", "ty", "tz"), 1000.0 * tied[3:]) if s > g.observed_max_translation_mm]
             if weak:
                 entry["unobserved"] = weak
                 ctx.flag(name, "icp_partially_observed")
