@@ -378,11 +378,12 @@ def inspect(
     from .io import read_dataset
     from .io.signature import is_mcap
 
-    read_options, frames, span = {}, {}, ""
+    read_options, frames, span, told = {}, {}, "", set()
     if is_mcap(input):
         from .io.mcap.reader import DECIMATED
 
         info = _describe_recording(input, world_frame, read_all)
+        told = set(info["health"])
         counts = {t["topic"]: t["count"] for t in info["topics"]}  # the whole recording's, from its index
         frames = {c["name"]: c["frames"] for c in info["cameras"]}
         start, end = _inspect_window(info["duration_s"] or 0.0)
@@ -420,8 +421,8 @@ def inspect(
     if missing := [n for n in frames if n not in dataset.rig.sensors]:
         out.print(f"[yellow]camera(s) the reader could not use: {', '.join(missing)} (see the warnings)[/yellow]")
     for message in dataset.warnings:
-        if frames and DECIMATED in message:
-            continue  # inspect pools a few frames on purpose
+        if (frames and DECIMATED in message) or message in told:
+            continue  # inspect pools a few frames on purpose; the recording's health was told above
         out.print(f"[yellow]warning[/yellow]: {message}")
 
 

@@ -106,6 +106,12 @@ def _corrupt(path, edit):
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].create_dataset("pooled_depth", data=np.ones((3, 3)))), "cam2", "pooled_depth"),
         (lambda f: (f["cameras/cam2"].__delitem__("pooled_depth"), f["cameras/cam2"].__delitem__("raw_frames")), "cam2", "pooled_depth"),
         (lambda f: f["cameras/cam1/world_from_camera"].__setitem__((0, 0), 3.0), "cam1", "world_from_camera"),
+        # Inside raw_frames the field is named with its group ("confidence_map: expected shape" named no group).
+        (lambda f: (f["cameras/cam2/raw_frames"].__delitem__("confidence_map"),
+                    f["cameras/cam2/raw_frames"].create_dataset("confidence_map", data=np.ones((2, 24, 32), np.float32))),
+         "cam2", "raw_frames/confidence_map: expected shape"),
+        (lambda f: (f["cameras/cam2"].__delitem__("raw_frames"), f["cameras/cam2"].create_dataset("raw_frames", data=np.ones(3))),
+         "cam2", "raw_frames: expected a group"),
     ],
 )
 def test_bad_files_name_file_camera_and_field(rig_files, edit, camera, field):
@@ -116,6 +122,18 @@ def test_bad_files_name_file_camera_and_field(rig_files, edit, camera, field):
     message = str(info.value)
     assert str(path) in message and f"camera '{camera}'" in message and field in message
     assert "\n" not in message
+
+
+def test_a_file_a_writer_still_holds_is_said_to_be_locked(rig_files, monkeypatch):
+    """HDF5's file locking refused the read: "cannot be opened as HDF5 (BlockingIOError)" said nothing useful."""
+    import h5py
+
+    def locked(*args, **kwargs):
+        raise BlockingIOError(11, "Unable to synchronously open file (unable to lock file, errno = 11)")
+
+    monkeypatch.setattr(h5py, "File", locked)
+    with pytest.raises(InputError, match=r"rig\.h5: is locked by another process .*HDF5_USE_FILE_LOCKING=FALSE"):
+        read_depth_file(rig_files[0])
 
 
 def test_not_hdf5_and_missing(tmp_path):

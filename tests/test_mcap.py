@@ -662,6 +662,19 @@ def test_truncated_file_is_salvaged_with_a_warning(scene, tmp_path):
     assert_same_rig(ds, scene)  # /tf_static is at the start
 
 
+def test_inspect_tells_a_truncated_recording_once(ros2_file, tmp_path, capsys):
+    """The recording's health was printed with its topics, then again among the reader's warnings."""
+    from rigcal.cli import main
+
+    path, _ = ros2_file
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:-30])
+    assert main(["inspect", str(cut)]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    lines = [w for w in out.split("warning: ")[1:]]
+    assert lines and len(lines) == len(set(w[:60] for w in lines)), lines
+
+
 def test_file_cut_in_the_summary_keeps_all_data(ros2_file, tmp_path):
     path, _ = ros2_file
     data = path.read_bytes()

@@ -44,12 +44,12 @@ def _attr_str(value) -> str:
 class _CameraReader:
     """Reads one ``/cameras/<name>`` group, naming the dataset in every error."""
 
-    def __init__(self, path: Path, name: str, group: h5py.Group) -> None:
-        self.path, self.name, self.group = path, name, group
+    def __init__(self, path: Path, name: str, group: h5py.Group, prefix: str = "") -> None:
+        self.path, self.name, self.group, self.prefix = path, name, group, prefix  # prefix: the group's path in the camera
         self.at: str | None = None  # the dataset being read, for an error HDF5 itself raises
 
     def fail(self, field: str, message: str) -> InputError:
-        return InputError(message, file=self.path, camera=self.name, field=field)
+        return InputError(message, file=self.path, camera=self.name, field=self.prefix + field)
 
     def attr_int(self, key: str) -> int:
         if key not in self.group.attrs:
@@ -138,7 +138,9 @@ class _CameraReader:
         frame_count, stamps = 0, None
         raw_depth = raw_conf = None
         if raw is not None:
-            raw_reader = _CameraReader(self.path, self.name, raw)
+            if not isinstance(raw, h5py.Group):
+                raise self.fail("raw_frames", "expected a group (depth_map, confidence_map, timestamp_ns), found a dataset")
+            raw_reader = _CameraReader(self.path, self.name, raw, prefix="raw_frames/")
             raw_depth = raw_reader.dataset("depth_map", (None, height, width))
             frame_count = raw_depth.shape[0]
             if frame_count == 0 and pooled is None:
@@ -194,6 +196,9 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
     except FileNotFoundError:
         raise InputError("no such file", file=path) from None
     except OSError as exc:
+        if isinstance(exc, BlockingIOError) or "lock" in str(exc).lower():
+            raise InputError("is locked by another process (a writer still has it open: close it, or set "
+                             "HDF5_USE_FILE_LOCKING=FALSE to read it anyway)", file=path) from None
         raise InputError(f"cannot be opened as HDF5 ({exc.__class__.__name__})", file=path) from None
     with f:
         fmt = _attr_str(f.attrs.get("rigcal_format", FORMAT))
