@@ -991,3 +991,43 @@ def test_inspect_lists_a_camera_without_frames_in_the_middle_second(ros2_file, t
     assert main(["inspect", str(early)]) == 0
     out = " ".join(capsys.readouterr().out.split())  # rich wraps the title where the terminal is narrow
     assert "3 camera(s)" in out and "cam1" in out.split("3 camera(s)")[1]
+
+
+def test_of_two_depth_topics_with_as_many_frames_the_one_of_the_camera_infos_size_is_used():
+    """A half-resolution topic with as many frames won by name (0.53° / 39 mm off against 0.10° / 22 mm), and the
+    warning said "(most frames)"."""
+    from types import SimpleNamespace
+
+    from rigcal.io.mcap.cameras import choose_depth_topics
+    from rigcal.io.mcap.messages import Info, Topic
+
+    def topic(name, w, h):
+        return Topic(name, "sensor_msgs/msg/Image", "ros2msg", "cdr", width=w, height=h)
+
+    full, half, other = "/cam0/depth/depth_registered", "/cam0/depth/a_half", "/cam1/depth/b"
+    p = SimpleNamespace(
+        all_counts={("cam0", full): 6, ("cam0", half): 6, ("cam1", other): 6, ("cam1", "/cam1/depth/a"): 6},
+        topics={full: topic(full, 640, 360), half: topic(half, 320, 180), other: topic(other, 640, 360),
+                "/cam1/depth/a": topic("/cam1/depth/a", 640, 360)},
+        infos=[Info("/cam0", 0, 640, 360, [], [], "plumb_bob")],
+        box=SimpleNamespace(warnings=[]),
+    )
+    assert choose_depth_topics(p) == {"cam0": full, "cam1": "/cam1/depth/a"}
+    assert p.box.warnings[0].endswith(f"using {full} (the size of its camera info)")
+    assert p.box.warnings[1].endswith("using /cam1/depth/a (the first by name)")  # nothing tells them apart: said so
+    p.all_counts[("cam0", half)] = 7
+    p.box.warnings.clear()
+    assert choose_depth_topics(p)["cam0"] == half and p.box.warnings[0].endswith("(most frames)")
+
+
+def test_confidence_of_another_size_than_the_depth_says_so(scene, tmp_path):
+    """Half-size confidence maps were ignored as having "no frame with a depth frame's stamp"."""
+    from dataclasses import replace
+
+    raw = {n: dict(r) for n, r in scene.raw_frames.items()}
+    raw["cam1"]["confidence_map"] = raw["cam1"]["confidence_map"][:, ::2, ::2]
+    path = tmp_path / "half_confidence.mcap"
+    write_scene_mcap(replace(scene, raw_frames=raw), path)
+    ds = read_mcap(path)
+    assert "camera 'cam1': confidence on /cam1/confidence/confidence_map is 160×90 where the depth is 320×180: ignored" in ds.warnings
+    assert ds.observations["cam1"].confidence is None and ds.observations["cam0"].confidence is not None

@@ -44,18 +44,31 @@ def camera_names(frame_ids: list[str]) -> dict[str, str]:
 
 
 def choose_depth_topics(p: Pass) -> dict[str, str]:
-    """frame_id -> depth topic (the one with most frames when a frame has several)."""
+    """frame_id -> depth topic. Where a frame has several: the one with most frames, then the one whose images
+    are the size its camera info gives, then the largest images, then the first by name (a half-resolution
+    topic with as many frames had won by name: 0.53° / 39 mm off against 0.10° / 22 mm)."""
     per_frame: dict[str, list[str]] = defaultdict(list)
     for (fid, topic), n in p.all_counts.items():
         per_frame[fid].append(topic)
+    sizes: dict[str, set[tuple[int, int]]] = defaultdict(set)
+    for info in p.infos:
+        sizes[info.frame_id.lstrip("/")].add((info.width, info.height))
+    reasons = ("most frames", "the size of its camera info", "the largest images", "the first by name")
     chosen = {}
     for fid, topics in per_frame.items():
-        topics.sort(key=lambda tp: (-p.all_counts[(fid, tp)], tp))
+        def key(tp: str, fid: str = fid) -> tuple:
+            t = p.topics.get(tp)
+            w, h = (t.width or 0, t.height or 0) if t is not None else (0, 0)
+            return (-p.all_counts[(fid, tp)], (w, h) not in sizes[fid], -w * h, tp)
+
+        topics.sort(key=key)
         chosen[fid] = topics[0]
         if len(topics) > 1:
+            first, second = key(topics[0]), key(topics[1])
+            why = reasons[next(k for k in range(4) if first[k] != second[k])]
             p.box.warnings.append(
                 f"camera '{camera_name(fid)}': depth for frame '{fid}' on {len(topics)} topics ({', '.join(topics)}): "
-                f"using {topics[0]} (most frames)"
+                f"using {topics[0]} ({why})"
             )
     return chosen
 

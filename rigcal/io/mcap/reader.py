@@ -133,10 +133,13 @@ def read_mcap(
             height, width = frames[0]["depth"].shape
             intr = camera_intrinsics(p, fid, name, topic, width, height)
             conf_maps = p.confidence.get(fid, {})
-            pairs = [(f["depth"], conf_maps.get(f["stamp"])) for f in frames]
-            pairs = [(d, c) for d, c in pairs if c is not None and c.shape == d.shape]
+            stamped = [(f["depth"], conf_maps.get(f["stamp"])) for f in frames]
+            pairs = [(d, c) for d, c in stamped if c is not None and c.shape == d.shape]
             if conf_maps and not pairs:
-                box.warnings.append(f"camera '{name}': confidence on {p.confidence_topics.get(fid)} has no frame with a depth frame's stamp: ignored")
+                sized = {c.shape for _, c in stamped if c is not None}
+                why = (f"is {'/'.join('×'.join(map(str, s[::-1])) for s in sorted(sized))} where the depth is {width}×{height}"
+                       if sized else "has no frame with a depth frame's stamp")
+                box.warnings.append(f"camera '{name}': confidence on {p.confidence_topics.get(fid)} {why}: ignored")
             elif pairs and len(pairs) < len(frames):
                 box.warnings.append(f"camera '{name}': confidence for only {len(pairs)} of {len(frames)} pooled frames (by stamp)")
             jobs[name] = (frames, pairs)
