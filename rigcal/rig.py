@@ -9,12 +9,18 @@ they came from.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from . import poses
+
+
+def natural_key(text: str) -> list:
+    """Sort key that orders ``cam2`` before ``cam10``: the order of a rig's cameras, whichever file they came from."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
 
 
 @dataclass(frozen=True)

@@ -194,3 +194,15 @@ def test_a_reference_or_a_rig_without_depth_is_said_so(tmp_path):
             del f[f"cameras/{name}/raw_frames"]
     with pytest.raises(CalibrationError, match="no camera has valid depth"):
         rigcal.refine(path)
+
+
+def test_cameras_come_in_natural_order_as_from_mcap(tmp_path, make_rig):
+    """HDF5 groups iterate by bytes (cam10 before cam9), so the default reference was not the MCAP reader's."""
+    from rigcal.rig import Rig
+
+    rig, observations, _ = make_rig(3)
+    names = {"cam0": "cam10", "cam1": "cam9", "cam2": "cam1"}
+    renamed = Rig({names[n]: s for n, s in rig.sensors.items()}, {names[n]: p for n, p in rig.world_from_camera.items()}, "cam10")
+    path = write_depth_file(tmp_path / "names.h5", renamed, {names[n]: o for n, o in observations.items()})
+    ds = read_depth_file(path)
+    assert ds.rig.names == ["cam1", "cam9", "cam10"] and ds.rig.reference == "cam1"

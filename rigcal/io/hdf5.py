@@ -15,7 +15,7 @@ import numpy as np
 from .. import poses
 from ..errors import InputError
 from ..pooling import pool_confidence, pool_median
-from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor, no_depth_warning
+from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor, natural_key, no_depth_warning
 from .atomic import atomic_path
 
 FORMAT = "depth"
@@ -215,7 +215,7 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
         if not isinstance(cams, h5py.Group) or len(cams) == 0:
             raise InputError("no /cameras/<name> groups found", file=path, field="/cameras")
         sensors, observations, initial = {}, {}, {}
-        for name in cams:
+        for name in sorted(cams, key=natural_key):  # cam2 before cam10, as the MCAP reader orders them
             try:
                 group = cams[name]
             except (KeyError, OSError) as exc:  # a dangling soft or external link

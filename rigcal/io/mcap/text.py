@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-import re
-
-
-def natural_key(text: str) -> list:
-    """Sort key that orders ``cam2`` before ``cam10``."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
+from ...rig import natural_key  # noqa: F401  (the readers' one order of camera names)
 
 
 def seconds_text(ns: float) -> str:
