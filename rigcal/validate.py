@@ -153,7 +153,9 @@ def validate(
         entry["holds"] = not reasons
         entry["why"] = reasons
         coarse = unresolved(entry, tol, snapshot) if unc and name != calibration.reference else None
-        if reasons:
+        # In a replay's window a camera pinned down too loosely is unchecked whatever its correction: there the
+        # windows wander more than a knock moves it (320×180, a clean recording: "rotated by 4.82°" at 3.03 σ).
+        if reasons and not (coarse and not snapshot):
             moved.append(name)
         elif name in failed or coarse:
             entry["holds"] = None

@@ -590,3 +590,30 @@ def test_a_camera_checked_in_one_window_only_is_judged_as_a_snapshot(monkeypatch
     assert "(3σ) would not show" in replay.windows[0]["cameras"]["cam2"]["why"][0]
     # Pinned down well, the same knock is named (the calibration against the data, as a snapshot).
     assert list(_replayed(monkeypatch, calibration, [truth], sigma_deg=0.1)) == ["cam2"]
+
+
+def test_in_a_replay_window_a_loosely_pinned_camera_is_unchecked_whatever_its_correction(monkeypatch, make_rig):
+    """320×180, a clean recording: cam2 "rotated by 4.82°" at 3.03 σ (σ 1.59°) was named moved from the first window,
+    where its σ already said the windows wander more than a knock moves it. A snapshot keeps the 3σ evidence."""
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    import rigcal.validate as validate_mod
+    from rigcal.io.calibration import Calibration
+    from rigcal.rig import Dataset
+    from rigcal.stages import StageReport
+
+    rig, observations, _ = make_rig(3)
+    corrections = {"cam0": (0.0, 0.0), "cam1": (0.1, 5.0), "cam2": (4.82, 321.0)}
+    sigma = {"cam1": 0.2, "cam2": 1.59}
+    fake = SimpleNamespace(
+        rig=rig, reports=[StageReport("ground"), StageReport("icp")], flags={}, warnings=[],
+        uncertainty={n: {"rotation_deg": [0.05, s, 0.05], "translation_mm": [10.0, 5.0, 110.0]} for n, s in sigma.items()},
+        correction=lambda name: corrections[name],
+    )
+    monkeypatch.setattr(validate_mod, "refine", lambda *a, **k: fake)
+    calibration = Calibration("cam0", dict(rig.world_from_camera))
+    window = validate_mod.validate(Dataset(rig, observations, Path("rec.mcap")), calibration, snapshot=False)
+    assert window.moved == [] and window.unchecked == ["cam2"] and "too loosely pinned down" in window.cameras["cam2"]["why"][0]
+    snapshot = validate_mod.validate(Dataset(rig, observations, Path("rig.h5")), calibration)
+    assert snapshot.moved == ["cam2"] and snapshot.cameras["cam2"]["why"] == ["rotated by 4.82°"]
