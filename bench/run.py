@@ -635,7 +635,7 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  the reference, and are reported and left as the ground stage put them. NYU's result depends on which",
               "  pairs are rejected for moving implausibly far (its edges move by 1–7°), which small changes flip: 2.4° /",
               "  119 mm before the bands pooled every pixel of its 2×2 blocks, 2.4–2.5° / 101–123 mm with the voxel",
-              f"  size nudged by ±1 mm{nyu_now}. NYU's 235 mm is the other frames against f1, the reference: full-frame",
+              f"  size nudged by ±1 mm{nyu_now}. NYU's error is the other frames against f1, the reference: full-frame",
               "  point-to-plane ICP on all depth nearer than 4 m, started at the data set's poses, moves f3, f4 and f5",
               "  against f2 by 0.5–1.1° / 14–22 mm, but f2–f5 against f1 by 1.5–4.2° / 22–139 mm (to 8 m:",
               "  2.1–3.4° / 106–323 mm), the same direction as rigcal's edges: the data set's pose of f1 is the one its",
@@ -653,8 +653,29 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  of compute on the furnished room), so the machine was slower than its index says, not the code. Nor at",
               "  fd2fc04 (1.24–1.32, up to 6.8 s): the machine was 1.7× slower by the index, the recipe took 21.3 s on the bare",
               "  room, and every accuracy figure is the same as at e868ed0. At f449dbf (0.50–0.52) it was met again, 3.0 s at",
-              "  most, with the same accuracy figures: on this VM type the 5 s target holds on a fast day, not on a slow one."]
+              "  most, with the same accuracy figures, and at 82c0bdc (0.48–0.52), 2.8 s at most (the rows run again had been",
+              "  timed while tests ran beside the bench: up to 3.9 s): on this VM type the 5 s target holds on a fast day, not",
+              "  on a slow one.",
+              *_gicp_note(cases)]
     return lines
+
+
+def _gicp_note(cases: list[Case]) -> list[str]:
+    """Why GICP misses 1.5× of point-to-plane where it does (the corridor at 82c0bdc)."""
+    out = []
+    for scene in ("furnished", "bare", "corridor"):
+        p2p = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
+        gicp = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=1)
+        if not (p2p and gicp) or "rotation_deg" not in gicp.results.get("rigcal", {}):
+            continue
+        a, b = p2p.results["rigcal"], gicp.results["rigcal"]
+        if max(b["rotation_deg"] / a["rotation_deg"], b["translation_mm"] / a["translation_mm"]) > 1.5:
+            out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {b['rotation_deg']:.3f}° / {b['translation_mm']:.1f} mm "
+                       f"against {a['rotation_deg']:.3f}° / {a['translation_mm']:.1f} mm, by rotation; in translation "
+                       f"{b['translation_mm'] / a['translation_mm']:.2f}×. At f449dbf it was 0.253° / 56.1 mm against 0.229° / 45.8 mm:")
+            out.append("  since then only the border of depth holes kept beside single-pixel ones (3092529) and cameras tied on no "
+                       "axis left unchanged (82c0bdc) changed what refine does; point-to-plane gained from them, GICP did not.")
+    return out
 
 
 def _speed_budget(cases: list[Case]) -> list[str]:
