@@ -350,15 +350,16 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         for kind, path in write_replay(output, replay).items():
             out.print(f"{kind:>12}: {path}")
     if replay.holds:
-        end = replay.windows[-1]["end_s"]
-        out.print(f"[green]the calibration holds over the recording, up to about {replay.checked_to_s:.1f} s of {end:.1f} s[/green] "
-                  "(a move after the middle of the last window would not show in its pooled frames)")
+        out.print(f"[green]the calibration holds over the recording, up to about {replay.checked_to_s:.1f} s of "
+                  f"{replay.duration_s:.1f} s[/green] (where each camera was last checked: a move after the middle of "
+                  "that window would not show in its pooled frames)")
     _say_not_checked_along(replay.blind, " in the last window")
     if replay.holds:
         return
     for name, m in replay.moved.items():
         after, by = m["between_s"]
-        when = f"was off in the first window (by about {by:.1f} s)" if after is None else f"moved between about {after:.1f} and {by:.1f} s"
+        when = (f"was off from the first window that checked it (by about {by:.1f} s)" if after is None
+                else f"moved between about {after:.1f} and {by:.1f} s")
         out.print(f"[red]camera '{name}' {when}: {', '.join(m['why'])}[/red]")
     for name in replay.unchecked:
         why = next((w["cameras"][name]["why"] for w in reversed(replay.windows) if name in w["cameras"]), None) or ["no frames"]

@@ -37,7 +37,10 @@ class Replay:
     # them: there only the initial calibration's prior held them, and a move is named only if it shows in every
     # window from some window to the last, so a move along those axes would not show.
     blind: dict[str, list[str]] = field(default_factory=dict)
-    checked_to_s: float | None = None  # the last window's middle: a move after it would not show (pooled frames)
+    # Every camera was checked up to here, the middle of the window each was last checked in: a move after it would not
+    # show (a window's pooled frames show a move that covers most of it).
+    checked_to_s: float | None = None
+    duration_s: float | None = None  # the recording's
 
     @property
     def holds(self) -> bool:
@@ -46,7 +49,7 @@ class Replay:
 
     def to_json(self) -> dict:
         return validation_document(self.moved, self.unchecked, self.warnings, not_checked_along=self.blind,
-                                   checked_to_s=self.checked_to_s, windows=self.windows)
+                                   checked_to_s=self.checked_to_s, duration_s=self.duration_s, windows=self.windows)
 
 
 class FirstSeen(NamedTuple):
@@ -128,14 +131,22 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             # its move taken out), or the cameras that changed? Of three besides the reference, two knocked alike
             # (on one mount, say) had been taken for its move: the untouched third named "rotated by 0.88°,
             # shifted by 81.6 mm", a knocked one said to hold. Equally few: the data cannot tell which.
+            # Counted as _common_turn counts: a camera no edge ties to the reference about an axis the others turned
+            # about cannot say whether the reference turned (its lever arm under the turn is no evidence either).
             own = {m: floor + tol.change_sigma_share * sigma[m] for m in along}
-            changed = [m for m in along if np.any(np.abs(along[m]) > own[m])]
-            left_moved = [m for m in along if np.any(np.abs(left[m]) > own[m])]
+            seen = {m: np.array([a not in blind[m] for a in AXES]) for m in along}
+            counted = [m for m in along if not any(ROTATION_AXES[k] in blind[m] for k in np.flatnonzero(turned))]
+
+            def beyond(c: dict[str, np.ndarray], m: str) -> bool:
+                return bool(np.any((np.abs(c[m]) > own[m]) & seen[m]))
+
+            changed = [m for m in counted if beyond(along, m)]
+            left_moved = [m for m in counted if beyond(left, m)]
             if len(left) > 2 and len(changed) < 1 + len(left_moved):
                 return moved
             if len(left) > 2 and len(changed) == 1 + len(left_moved):
                 why = (f"either {', '.join(changed)} moved since {first[reference].start_s:.1f} s, or the reference "
-                       f"{reference}{''.join(', ' + m for m in left_moved)} did: the data cannot tell which")
+                       f"{reference}{''.join(', ' + m for m in left_moved)} did: {TIE}")
                 moved.update({m: Change(True, change[m], why) for m in {*changed, *left_moved}})
                 moved[reference] = Change(True, np.r_[-turned, np.zeros(3)], why)
                 return moved
@@ -223,6 +234,7 @@ def _turn_about(rotation: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 
 ROTATION_AXES = AXES[:3]
+TIE = "the data cannot tell which"  # how a verdict says two explanations need as many cameras moved
 
 
 def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]]) -> np.ndarray | None:
@@ -387,14 +399,19 @@ def replay_validate(
         if axes:
             blind[name] = sorted(axes, key=AXES.index)
     others = [n for n in names if n != calibration.reference]
-    if others and set(others) <= set(moved):
+    tie = any(TIE in w for m in moved.values() for w in m["why"])
+    if others and set(others) <= set(moved) and not tie:
         warnings.append(
             f"every camera, the reference '{calibration.reference}' too, appears to have moved: is the calibration of this rig?"
             if calibration.reference in moved else
             f"every camera except the reference '{calibration.reference}' appears to have moved: "
             "more likely the reference camera itself moved"
         )
-    return Replay(results, moved, warnings, unchecked, tol, blind, checked_to_s=_middle(results[-1]))
+    # Up to when every camera was checked: the earliest of their last checked windows' middles.
+    last_checked = [max(_middle(w) for w in results if w["cameras"].get(n, {}).get("holds") is not None)
+                    for n in names if n not in unchecked and any(w["cameras"].get(n, {}).get("holds") is not None for w in results)]
+    return Replay(results, moved, warnings, unchecked, tol, blind, checked_to_s=min(last_checked, default=None),
+                  duration_s=round(duration, 3))
 
 
 def _middle(window: dict) -> float:

@@ -75,13 +75,23 @@ def flying_pixel_mask(depth: np.ndarray, relative_jump: float) -> np.ndarray:
         lo[axis], hi[axis] = slice(0, -1), slice(1, None)
         jump = diff > limit[tuple(lo)]
         jump_hi = diff > limit[tuple(hi)]
-        # A hole one pixel deep along this axis (a valid pixel right beyond it) is no jump.
-        thin = hole & ~np.roll(hole, 1, axis=axis) & ~np.roll(hole, -1, axis=axis)
+        # A hole one pixel deep along this axis (a valid pixel right beyond it) is no jump; at the image's edge the
+        # hole runs on outside it, as far as anyone knows (a stereo camera's invalid first columns).
+        thin = hole & ~_shifted(hole, 1, axis) & ~_shifted(hole, -1, axis)
         jump &= ~thin[tuple(hi)]  # the pixel at lo, its neighbour at hi a thin hole
         jump_hi &= ~thin[tuple(lo)]
         bad[tuple(lo)] |= jump
         bad[tuple(hi)] |= jump_hi
     return bad & valid
+
+
+def _shifted(mask: np.ndarray, by: int, axis: int) -> np.ndarray:
+    """``mask`` moved by ``by`` pixels along ``axis``, True where it moved in from outside (no wrap-around)."""
+    out = np.ones_like(mask)
+    src, dst = [slice(None)] * mask.ndim, [slice(None)] * mask.ndim
+    src[axis], dst[axis] = (slice(0, -by), slice(by, None)) if by > 0 else (slice(-by, None), slice(0, by))
+    out[tuple(dst)] = mask[tuple(src)]
+    return out
 
 
 def depth_sigma(z: np.ndarray, fx: float, baseline_m: float, disparity_noise_px: float) -> np.ndarray:

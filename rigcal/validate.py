@@ -200,9 +200,10 @@ def intrinsics_mismatch(calibration: Calibration, dataset: Dataset) -> list[str]
         i = sensor.intrinsics
         ours = np.array([i.fx / i.width, i.fy / i.height, i.cx / i.width, i.cy / i.height])
         if np.any(np.abs(ours - theirs) > INTRINSICS_MISMATCH * np.maximum(np.abs(theirs), 1e-9)):
-            out.append(f"camera '{name}': the data's intrinsics (fx {i.fx:.1f}, cx {i.cx:.1f} at {i.width}×{i.height}) are not "
-                       f"the calibration's (fx {k['fx']:.1f}, cx {k['cx']:.1f} at {width}×{height}): is the calibration of this "
-                       "rig, with these cameras?")
+            figures = lambda fx, fy, cx, cy, w, h: f"fx {fx:.4g}, fy {fy:.4g}, cx {cx:.4g}, cy {cy:.4g} at {w}×{h}"  # noqa: E731
+            out.append(f"camera '{name}': the data's intrinsics ({figures(i.fx, i.fy, i.cx, i.cy, i.width, i.height)}) are not "
+                       f"the calibration's ({figures(k['fx'], k['fy'], k['cx'], k['cy'], width, height)}): is the calibration "
+                       "of this rig, with these cameras?")
     return out
 
 

@@ -506,10 +506,16 @@ def test_a_hole_one_pixel_deep_makes_no_flying_pixels_around_it():
 
     v, u = np.mgrid[0:90, 0:160]
     depth = (2.0 + 0.002 * u + 0.004 * v).astype(np.float32)  # a smooth slope: no jump anywhere
-    holes = (v % 2 == 0) & (u % 2 == 0) & (np.random.default_rng(0).random(depth.shape) < 0.8)  # 20 %, none touching
+    holes = (v % 2 == 1) & (u % 2 == 1) & (v < 89) & (u < 159) & (np.random.default_rng(0).random(depth.shape) < 0.8)  # none touching
     for hole in (np.nan, 0.0, np.inf, -np.inf):
         holed = np.where(holes, np.float32(hole), depth)
         assert not flying_pixel_mask(holed, 0.03).any()
+    edges = depth.copy()
+    edges[:, 0] = np.nan  # a stereo camera's invalid first column: the hole runs on outside the image, as far as is known
+    edges[5, -1] = np.nan
+    mask = flying_pixel_mask(edges, 0.03)
+    # (np.roll made the far edge a neighbour: column 1 was dropped only where column W-1 was a hole too)
+    assert mask[:, 1].all() and mask[5, -2] and mask.sum() == len(depth) + 1
     blob = depth.copy()
     blob[40:44, 60:64] = np.nan  # four pixels deep
     mask = flying_pixel_mask(blob, 0.03)

@@ -136,6 +136,16 @@ def test_a_file_a_writer_still_holds_is_said_to_be_locked(rig_files, monkeypatch
         read_depth_file(rig_files[0])
 
 
+def test_a_truncated_file_is_said_to_be_cut_short(rig_files, tmp_path):
+    """It was said to be "locked by another process": h5py's message holds "sblock", which holds "lock"."""
+    data = rig_files[0].read_bytes()
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match=r"cut\.h5: is cut short") as info:
+        read_depth_file(cut)
+    assert "locked" not in str(info.value)
+
+
 def test_not_hdf5_and_missing(tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_text("hello")

@@ -1089,3 +1089,5 @@ def test_a_camera_tied_to_the_reference_on_no_axis_is_left_unchanged():
     assert result.correction("cam1") == (0.0, 0.0)  # the ground stage could not level it either
     assert any("tie it to the reference 'cam0' on no axis" in w.message for w in result.warnings)
     assert all(result.flags[n] == [] for n in ("cam2", "cam3"))
+    summary = result.reports[-1].summary  # (it counted cam1 refined)
+    assert summary["cameras_refined"] == 2 and summary["cameras_left_unchanged"] == ["cam1"]

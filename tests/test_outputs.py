@@ -237,6 +237,39 @@ def test_write_outputs_keeps_the_model_pose_of_a_camera_the_run_could_not_calibr
     assert [w["cameras"] for w in doc["warnings"] if w["stage"] == "colmap"] == [["cam2"]]
 
 
+def test_colmap_write_back_names_a_camera_alone_in_its_rig(tmp_path, make_rig):
+    """pycolmap gives a camera a rig of its own (every camera of a model without rigs.bin): cam2 alone in rig 2 has
+    no pose relative to another camera to set, and it was passed over in silence."""
+    from rigcal.io.colmap import plan_colmap_update
+
+    rig, _, _ = make_rig(3)
+    rec = pycolmap.Reconstruction()
+    rigs = {1: pycolmap.Rig(rig_id=1), 2: pycolmap.Rig(rig_id=2)}
+    frames = {}
+    for cid, (name, rid, ref) in enumerate((("cam0", 1, True), ("cam1", 1, False), ("cam2", 2, True)), start=1):
+        rec.add_camera(pycolmap.Camera(model="PINHOLE", width=64, height=48, params=[50, 50, 32, 24], camera_id=cid))
+        sensor = pycolmap.sensor_t(pycolmap.SensorType.CAMERA, cid)
+        rigs[rid].add_ref_sensor(sensor) if ref else rigs[rid].add_sensor(sensor, pycolmap.Rigid3d())
+        frame = frames.setdefault(rid, pycolmap.Frame())
+        frame.frame_id, frame.rig_id = rid, rid
+        frame.add_data_id(pycolmap.data_t(sensor, cid))
+    for r in rigs.values():
+        rec.add_rig(r)
+    for frame in frames.values():
+        frame.rig_from_world = pycolmap.Rigid3d()
+        rec.add_frame(frame)
+    for cid, (name, rid) in enumerate((("cam0", 1), ("cam1", 1), ("cam2", 2)), start=1):
+        image = pycolmap.Image(name=f"{name}/000001.png", camera_id=cid, image_id=cid)
+        image.frame_id = rid
+        rec.add_image(image)
+    model = tmp_path / "sparse"
+    model.mkdir()
+    rec.write(str(model))
+    update = plan_colmap_update(model, rig)
+    assert set(update.sensors) == {"cam1"} and list(update.left) == ["cam2"]
+    assert "holds no other calibrated camera" in update.left["cam2"]
+
+
 def test_colmap_write_back_leaves_a_rig_whose_reference_sensor_was_not_calibrated(tmp_path, make_rig):
     """Poses relative to a reference sensor rigcal could not calibrate would be no better than it: nothing of
     that rig is set, and with nothing else to set the update is refused in one line naming why."""

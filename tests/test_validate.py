@@ -156,6 +156,12 @@ def test_intrinsics_that_are_not_the_calibrations_are_a_warning(files, tmp_path)
     (tmp_path / "other.json").write_text(json.dumps(doc))
     warnings = intrinsics_mismatch(read_calibration(tmp_path / "other.json"), dataset)
     assert len(warnings) == 1 and warnings[0].startswith("camera 'cam2': the data's intrinsics (fx ") and "of this rig" in warnings[0]
+    doc["sensors"]["cam2"]["intrinsics"]["fx"] *= 2
+    doc["sensors"]["cam2"]["intrinsics"]["cy"] *= 0.8  # only cy differs: the figures shown must differ too
+    (tmp_path / "other.json").write_text(json.dumps(doc))
+    (warning,) = intrinsics_mismatch(read_calibration(tmp_path / "other.json"), dataset)
+    ours, theirs = warning.split("intrinsics (")[1].split(") are not the calibration's (")
+    assert ours != theirs.split(")")[0]
 
 
 def test_a_calibration_without_every_camera_is_refused(files, tmp_path, capsys):
@@ -617,3 +623,38 @@ def test_in_a_replay_window_a_loosely_pinned_camera_is_unchecked_whatever_its_co
     assert window.moved == [] and window.unchecked == ["cam2"] and "too loosely pinned down" in window.cameras["cam2"]["why"][0]
     snapshot = validate_mod.validate(Dataset(rig, observations, Path("rig.h5")), calibration)
     assert snapshot.moved == ["cam2"] and snapshot.cameras["cam2"]["why"] == ["rotated by 4.82°"]
+
+
+def test_a_camera_no_edge_ties_about_the_turn_does_not_make_the_reference_move_a_tie():
+    """The reference turned 1°; cam3 is tied to it by no yaw edge (the prior holds it). _common_turn leaves it out,
+    but the count of cameras moved under each explanation took it in: a tie named the untouched cam1 and cam2."""
+    from types import SimpleNamespace
+
+    from rigcal.replay import _first_seen, _moved_since_first
+    from rigcal.validate import Tolerances
+
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before, after = _reference_turned(centres)
+    after["cam3"] = before["cam3"]
+
+    def check(refined):
+        return SimpleNamespace(refined=refined, unchecked=[], cameras={
+            n: {"sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0], "unobserved": ["ry"] if n == "cam3" else []} for n in refined})
+
+    first = {n: _first_seen(check(before), n, 0.0) for n in before}
+    moved = _moved_since_first(first, check(after), Tolerances(), "cam0")
+    assert not moved["cam1"].moved and not moved["cam2"].moved and "the reference moved" in moved["cam0"].why
+
+
+def test_a_tie_is_no_sign_of_another_rig_and_holds_says_up_to_when_every_camera_was_checked(monkeypatch):
+    """A tie named every camera, and the replay also warned "every camera, the reference too, appears to have moved:
+    is the calibration of this rig?". And "holds up to about" took the last window's middle, where cam2 was
+    last checked in the first window (no floor after it), and the last window that ran for the recording's length."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
+    before, _ = _reference_turned(centres)
+    _, turned = _reference_turned(centres, 1.0)
+    replay = _replayed(monkeypatch, before, [before, {**before, "cam1": turned["cam1"], "cam2": turned["cam2"]}], full=True)
+    assert sorted(replay.moved) == ["cam0", "cam1", "cam2", "cam3"]
+    assert not any("of this rig" in w for w in replay.warnings), replay.warnings
+    replay = _replayed(monkeypatch, before, [before, (before, {"cam2"}), (before, {"cam2"}), (before, {"cam2"})], full=True)
+    assert replay.holds and replay.checked_to_s == pytest.approx(0.125, abs=1e-3) and replay.duration_s == pytest.approx(1.0, abs=1e-3)

@@ -124,9 +124,10 @@ class IcpStage:
             )
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
         self._report_edges(report, outcomes, accepted, result, skipped)
+        refined = [n for n in result.solved if report.cameras.get(n, {}).get("status") == "refined"]  # (not one tied on no axis)
         report.summary = {
-            "cameras_refined": len(result.solved),
-            "cameras_left_unchanged": [n for n in rig.names if n not in result.solved and n != rig.reference],
+            "cameras_refined": len(refined),
+            "cameras_left_unchanged": [n for n in rig.names if n not in refined and n != rig.reference],
             "pairs_registered": len(outcomes),
             "pairs_accepted": len(accepted) - len(result.rejected),
             "pairs_rejected": [f"{o.pair.source}-{o.pair.target}" for o in outcomes if not o.accepted]

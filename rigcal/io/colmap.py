@@ -259,9 +259,16 @@ def plan_colmap_update(model: str | Path | ColmapModel, rig: Rig, uncalibrated: 
                 cam_from_rig = poses.cam_from_rig(rig.world_from_camera[name], rig.world_from_camera[ref_name])
                 colmap_rig.set_sensor_from_rig(sensor, rigid3d(cam_from_rig))
                 changed[name] = {"rig_id": int(rig_id), "camera_id": int(sensor.id), "reference": ref_name}
+    references = {c["reference"] for c in changed.values()}  # reference sensors of the rigs set: identity, nothing to set
     for name in rig.names:
-        if name not in in_rigs and name not in uncalibrated:
-            left[name] = f"no image of the model starts with '{name}/'" if name not in ids else "it is in no rig of the model"
+        if name in changed or name in left or name in uncalibrated or name in references:
+            continue
+        if name not in ids:
+            left[name] = f"no image of the model starts with '{name}/'"
+        elif name in in_rigs:  # (pycolmap gives a camera of a model without rigs a rig of its own)
+            left[name] = "its COLMAP rig holds no other calibrated camera: there is no pose relative to one to set"
+        else:
+            left[name] = "it is in no rig of the model"
     _check_writable(model_dir)
     if not changed:
         by_why: dict[str, list[str]] = {}

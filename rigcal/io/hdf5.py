@@ -196,7 +196,10 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
     except FileNotFoundError:
         raise InputError("no such file", file=path) from None
     except OSError as exc:
-        if isinstance(exc, BlockingIOError) or "lock" in str(exc).lower():
+        if "truncated file" in str(exc):
+            raise InputError("is cut short (HDF5 finds the file shorter than it was written: a copy or a write that did "
+                             "not finish?)", file=path) from None
+        if isinstance(exc, BlockingIOError) or "unable to lock file" in str(exc).lower():  # ("sblock" is a truncated file)
             raise InputError("is locked by another process (a writer still has it open: close it, or set "
                              "HDF5_USE_FILE_LOCKING=FALSE to read it anyway)", file=path) from None
         raise InputError(f"cannot be opened as HDF5 ({exc.__class__.__name__})", file=path) from None
