@@ -653,9 +653,8 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  of compute on the furnished room), so the machine was slower than its index says, not the code. Nor at",
               "  fd2fc04 (1.24–1.32, up to 6.8 s): the machine was 1.7× slower by the index, the recipe took 21.3 s on the bare",
               "  room, and every accuracy figure is the same as at e868ed0. At f449dbf (0.50–0.52) it was met again, 3.0 s at",
-              "  most, with the same accuracy figures, and at 82c0bdc (0.48–0.52), 2.8 s at most (the rows run again had been",
-              "  timed while tests ran beside the bench: up to 3.9 s): on this VM type the 5 s target holds on a fast day, not",
-              "  on a slow one.",
+              "  most, with the same accuracy figures, and at 1f92319 (0.50), 3.2 s at most: on this VM type the 5 s target",
+              "  holds on a fast day, not on a slow one.",
               *_gicp_note(cases)]
     return lines
 
@@ -673,8 +672,9 @@ def _gicp_note(cases: list[Case]) -> list[str]:
             out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {b['rotation_deg']:.3f}° / {b['translation_mm']:.1f} mm "
                        f"against {a['rotation_deg']:.3f}° / {a['translation_mm']:.1f} mm, by rotation; in translation "
                        f"{b['translation_mm'] / a['translation_mm']:.2f}×. At f449dbf it was 0.253° / 56.1 mm against 0.229° / 45.8 mm:")
-            out.append("  since then only the border of depth holes kept beside single-pixel ones (3092529) and cameras tied on no "
-                       "axis left unchanged (82c0bdc) changed what refine does; point-to-plane gained from them, GICP did not.")
+            out.append("  since then only the border of depth holes kept beside single-pixel ones (3092529, at the image's edge "
+                       "1f92319) and cameras tied on no axis left unchanged (82c0bdc) changed what refine does; point-to-plane "
+                       "gained from them, GICP did not.")
     return out
 
 
