@@ -175,8 +175,7 @@ def _judged_as_a_pair(left: dict[str, np.ndarray], floor: np.ndarray, sigma: dic
     if not np.any(np.abs(gap) > np.sqrt(2) * floor + tol.change_sigma_share * (sigma[a] + sigma[b])):
         return {a: Change(False, ca), b: Change(False, cb)}
     why = (f"with the reference's move taken out, {a} and {b} still differ by {np.linalg.norm(gap[:3]):.2f}° / "
-           f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference the data "
-           "cannot tell which)")
+           f"{np.linalg.norm(gap[3:]):.1f} mm: one of them moved too (with two cameras besides the reference {TIE})")
     return {a: Change(True, ca, why), b: Change(True, cb, why)}
 
 
@@ -363,7 +362,7 @@ def replay_validate(
     moved: dict[str, dict[str, Any]] = {}
     for name in names:
         # The windows that checked the camera; a knock shows in every one from some window on.
-        checked = [w for w in results if w["cameras"].get(name, {}).get("holds") is not None]
+        checked = [w for w in results if _checked_in(w, name)]
         flags = [w["cameras"][name]["holds"] is False for w in checked]
         since = next((k for k in range(len(flags)) if all(flags[k:])), None)
         if since is not None:
@@ -387,15 +386,15 @@ def replay_validate(
         unchecked += missing
     blind = {}
     for name in (n for n in names if n in first and n not in moved):
-        seen = [w["cameras"][name] for w in results if w["cameras"].get(name, {}).get("holds") is not None]
+        checks = [w["cameras"][name] for w in results if _checked_in(w, name)]
         # Checked in one window only (or --windows 1), a camera was compared with no other window: it is judged as
         # a snapshot is (a σ of 0.8°, knocked by 2° in the calibration, held where a snapshot says unchecked).
-        coarse = unresolved(seen[0], tol) if len(seen) == 1 and name != calibration.reference and "sigma_rotation_deg" in seen[0] else None
+        coarse = unresolved(checks[0], tol) if len(checks) == 1 and name != calibration.reference and "sigma_rotation_deg" in checks[0] else None
         if coarse:
-            seen[0]["holds"], seen[0]["why"] = None, [coarse]
+            checks[0]["holds"], checks[0]["why"] = None, [coarse]
             unchecked.append(name)
             continue
-        axes = set(seen[-1].get("unobserved") or ()) if seen else set()  # a move is named only if the last window sees it
+        axes = set(checks[-1].get("unobserved") or ()) if checks else set()  # a move is named only if the last window sees it
         if axes:
             blind[name] = sorted(axes, key=AXES.index)
     others = [n for n in names if n != calibration.reference]
@@ -408,10 +407,15 @@ def replay_validate(
             "more likely the reference camera itself moved"
         )
     # Up to when every camera was checked: the earliest of their last checked windows' middles.
-    last_checked = [max(_middle(w) for w in results if w["cameras"].get(n, {}).get("holds") is not None)
-                    for n in names if n not in unchecked and any(w["cameras"].get(n, {}).get("holds") is not None for w in results)]
+    last_checked = [max(_middle(w) for w in results if _checked_in(w, n)) for n in names
+                    if n not in unchecked and any(_checked_in(w, n) for w in results)]
     return Replay(results, moved, warnings, unchecked, tol, blind, checked_to_s=min(last_checked, default=None),
                   duration_s=round(duration, 3))
+
+
+def _checked_in(window: dict, name: str) -> bool:
+    """Did this window check the camera (it holds or moved there, not "unchecked" or absent)?"""
+    return window["cameras"].get(name, {}).get("holds") is not None
 
 
 def _middle(window: dict) -> float:

@@ -177,7 +177,8 @@ def validate(
 def absent_cameras(calibration: Calibration, names) -> list[str]:
     """The calibration's cameras the data has no frames of: nothing checks them, so the calibration cannot be
     said to hold for them (a rig's calibration validated on a recording of part of it)."""
-    return [n for n in calibration.world_from_sensor if n not in set(names)]
+    have = set(names)
+    return [n for n in calibration.world_from_sensor if n not in have]
 
 
 INTRINSICS_MISMATCH = 0.02  # relative difference of fx, fy, cx, cy per image size that is no rounding
@@ -200,11 +201,14 @@ def intrinsics_mismatch(calibration: Calibration, dataset: Dataset) -> list[str]
         i = sensor.intrinsics
         ours = np.array([i.fx / i.width, i.fy / i.height, i.cx / i.width, i.cy / i.height])
         if np.any(np.abs(ours - theirs) > INTRINSICS_MISMATCH * np.maximum(np.abs(theirs), 1e-9)):
-            figures = lambda fx, fy, cx, cy, w, h: f"fx {fx:.4g}, fy {fy:.4g}, cx {cx:.4g}, cy {cy:.4g} at {w}×{h}"  # noqa: E731
-            out.append(f"camera '{name}': the data's intrinsics ({figures(i.fx, i.fy, i.cx, i.cy, i.width, i.height)}) are not "
-                       f"the calibration's ({figures(k['fx'], k['fy'], k['cx'], k['cy'], width, height)}): is the calibration "
-                       "of this rig, with these cameras?")
+            out.append(f"camera '{name}': the data's intrinsics ({_intrinsics_text(i.fx, i.fy, i.cx, i.cy, i.width, i.height)}) "
+                       f"are not the calibration's ({_intrinsics_text(k['fx'], k['fy'], k['cx'], k['cy'], width, height)}): is the "
+                       "calibration of this rig, with these cameras?")
     return out
+
+
+def _intrinsics_text(fx, fy, cx, cy, width, height) -> str:
+    return f"fx {fx:.4g}, fy {fy:.4g}, cx {cx:.4g}, cy {cy:.4g} at {width}×{height}"
 
 
 GROUND_UNSEEN = ("ry", "tx", "tz")  # world axes levelling on the floor cannot see
