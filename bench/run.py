@@ -57,6 +57,9 @@ class Case:
     results: dict = field(default_factory=dict)
 
 
+GICP_SEEDS = (1, 2, 3)  # the draws of each scene kind on which GICP is compared with point-to-plane
+
+
 def accuracy_cases(quick: bool) -> list[Case]:
     cases = [
         Case("furnished, realistic, 1°/2.5 cm", from_truth=True, recipe=True),
@@ -79,6 +82,10 @@ def accuracy_cases(quick: bool) -> list[Case]:
             *(Case(f"{label}, realistic, 1°/2.5 cm, seed {seed}", scene=scene, seed=seed, from_truth=True)
               for scene, label in (("furnished", "furnished"), ("bare", "bare room")) for seed in (2, 3)),
             Case("corridor, realistic, GICP", scene="corridor", method="gicp"),
+            # GICP against point-to-plane on two more draws of each scene kind: one draw's ratio is mostly its noise
+            *(Case(f"corridor, realistic, 1°/2.5 cm, seed {seed}", scene="corridor", seed=seed) for seed in GICP_SEEDS[1:]),
+            *(Case(f"{label}, realistic, GICP, seed {seed}", scene=scene, method="gicp", seed=seed)
+              for scene, label in (("furnished", "furnished"), ("bare", "bare room"), ("corridor", "corridor")) for seed in GICP_SEEDS[1:]),
             Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
             # The user tells rigcal how good the initial calibration is (the default is ArUco's worst case, 3°/10 cm).
             Case("furnished, realistic, 1°/2.5 cm, accuracy stated", from_truth=True, stated=True),
@@ -532,8 +539,7 @@ def render_targets(cases: list[Case]) -> list[str]:
                 ratio = recipe["translation_mm"] / max(r["translation_mm"], 1e-3)
                 add(f"{scene}: at least 3× lower error than the Open3D recipe", f"{ratio:.1f}× (translation)", ratio >= 3)
             if gicp:
-                ratio = max(err(gicp)[0] / r["rotation_deg"], err(gicp)[1] / r["translation_mm"])
-                add(f"{scene}: GICP within 1.5× of point-to-plane", f"{err(gicp)[0]:.3f}° / {err(gicp)[1]:.1f} mm: {ratio:.2f}×", ratio <= 1.5)
+                add(*_gicp_target(cases, scene))
     for c in cases:  # the same scene kind drawn again: the basin must not depend on the draw
         truth = c.results.get("from_truth")
         if c.group == "accuracy" and c.seed != 1 and truth and "translation_mm" in c.results.get("rigcal", {}):
@@ -659,22 +665,39 @@ def render_targets(cases: list[Case]) -> list[str]:
     return lines
 
 
+def _gicp_ratio(p2p: list[Case], gicp: list[Case]) -> tuple[float, float]:
+    """GICP's worst-camera errors summed over the draws against point-to-plane's: (rotation, translation) ratios."""
+    def total(runs: list[Case], key: str) -> float:
+        return sum(c.results["rigcal"][key] for c in runs)
+
+    return total(gicp, "rotation_deg") / total(p2p, "rotation_deg"), total(gicp, "translation_mm") / total(p2p, "translation_mm")
+
+
+def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool]:
+    """GICP within 1.5× of point-to-plane: on the draws of ``GICP_SEEDS`` that both ran, their errors summed.
+
+    One draw's ratio is mostly that draw's noise: at 1f92319 the same code gave the corridor 1.71×, 0.96× and
+    1.01× by rotation on seeds 1, 2 and 3, the furnished room 0.88×, 1.61× and 1.05×.
+    """
+    both = [(p, g) for seed in GICP_SEEDS
+            if (p := _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=seed))
+            and (g := _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=seed))]
+    rot, trans = _gicp_ratio([p for p, _ in both], [g for _, g in both])
+    seeds = [p.seed for p, _ in both]
+    per_draw = ", ".join(f"{max(_gicp_ratio([p], [g])):.2f}×" for p, g in both)
+    over = f"seeds {', '.join(map(str, seeds))} summed" if len(seeds) > 1 else f"seed {seeds[0]}"
+    measured = f"{over}: {rot:.2f}× rotation, {trans:.2f}× translation" + (f" (each draw: {per_draw})" if len(seeds) > 1 else "")
+    return f"{scene}: GICP within 1.5× of point-to-plane", measured, max(rot, trans) <= 1.5
+
+
 def _gicp_note(cases: list[Case]) -> list[str]:
-    """Why GICP misses 1.5× of point-to-plane where it does (the corridor at 82c0bdc)."""
+    """The scenes where GICP misses 1.5× of point-to-plane, with the figures."""
     out = []
     for scene in ("furnished", "bare", "corridor"):
-        p2p = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
-        gicp = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=1)
-        if not (p2p and gicp) or "rotation_deg" not in gicp.results.get("rigcal", {}):
-            continue
-        a, b = p2p.results["rigcal"], gicp.results["rigcal"]
-        if max(b["rotation_deg"] / a["rotation_deg"], b["translation_mm"] / a["translation_mm"]) > 1.5:
-            out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {b['rotation_deg']:.3f}° / {b['translation_mm']:.1f} mm "
-                       f"against {a['rotation_deg']:.3f}° / {a['translation_mm']:.1f} mm, by rotation; in translation "
-                       f"{b['translation_mm'] / a['translation_mm']:.2f}×. At f449dbf it was 0.253° / 56.1 mm against 0.229° / 45.8 mm:")
-            out.append("  since then only the border of depth holes kept beside single-pixel ones (3092529, at the image's edge "
-                       "1f92319) and cameras tied on no axis left unchanged (82c0bdc) changed what refine does; point-to-plane "
-                       "gained from them, GICP did not.")
+        if _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=GICP_SEEDS[0]):
+            target, measured, met = _gicp_target(cases, scene)
+            if not met:
+                out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {measured}.")
     return out
 
 

@@ -18,7 +18,7 @@ from rigcal_icp.coarse import coarse_align
 from rigcal_icp.config import BandConfig, EdgeConfig, FineConfig, GraphConfig, OverlapConfig
 from rigcal_icp.correction import exp_about, log_about, project_about
 from rigcal_icp.edge import PairInputs, register_pair
-from rigcal_icp.fine import Level, plane_covariances, plane_to_plane, point_to_plane
+from rigcal_icp.fine import Level, noise_variance, plane_covariances, plane_to_plane, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
 from rigcal_icp.overlap import Pair, overlap_pairs
 from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
@@ -670,9 +670,11 @@ def test_plane_to_plane_gicp_recovers_a_motion_and_minimises_what_open3d_minimis
     again, _, _ = plane_to_plane(source, target, np.eye(4), center, 0.1, config)
     assert np.array_equal(ours, again)
 
+    variance = noise_variance(target.cloud, config)  # every point's the same here, and every weight 1
+
     def cloud(points, normals):
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-        pc.covariances = o3d.utility.Matrix3dVector(plane_covariances(normals))
+        pc.covariances = o3d.utility.Matrix3dVector(plane_covariances(normals, variance))
         return pc
 
     reg = o3d.pipelines.registration
@@ -686,16 +688,39 @@ def test_plane_to_plane_gicp_recovers_a_motion_and_minimises_what_open3d_minimis
         idx, dist = target.index.nearest(moved_noisy)
         near = dist < 0.1
         r = transform[:3, :3]
-        m = plane_covariances(nrm)[idx[near]] + r @ plane_covariances(nrm @ truth[:3, :3])[near] @ r.T
+        m = plane_covariances(nrm, variance)[idx[near]] + r @ plane_covariances(nrm @ truth[:3, :3], variance)[near] @ r.T
         d = moved_noisy[near] - pts[idx[near]]
         return float(np.einsum("ni,nij,nj->", d, np.linalg.inv(m), d))
 
-    assert cost(ours) <= cost(np.asarray(theirs)) < cost(truth)  # measured: 165.6518 ≤ 165.6532 < 165.6635
+    assert cost(ours) <= cost(np.asarray(theirs)) < cost(truth)  # measured: 16573.37 ≤ 16573.68 < 16574.33
     diff = log_about(ours @ poses.invert(np.asarray(theirs)), center)
     # Measured 0.0010° / 0.062 mm (0.0012° / 0.02 mm before the loop stopped on a cycle of matches): the matches
     # make the cost piecewise, so its minimum is a small set of poses, 1/60 of the noise wide here.
     assert np.degrees(np.linalg.norm(diff[:3])) < 5e-3 and np.linalg.norm(diff[3:]) < 1.5e-4
 
+
+
+@pytest.mark.parametrize("discount", ["noise", "weight"])
+def test_plane_to_plane_gicp_weighs_each_point_by_its_noise_and_its_voxels(discount):
+    """A wall 2 cm off (a depth error) is the only thing besides a small box that pins z. Told it is noisy
+    (σ 0.3 m), or that its points stand for no voxels, GICP must follow the box: with discs of one
+    thickness for every point and no weights, the wall pulls the pair 18 mm along z."""
+    pts, nrm, camera = _box_room()
+    center = pts.mean(axis=0)
+    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
+    moved = poses.transform_points(poses.invert(truth), pts)
+    wall = (np.abs(nrm[:, 2]) > 0.9) & (pts[:, 2] < -2.4)
+    moved[wall] += 0.02 * (nrm @ truth[:3, :3])[wall]
+    source = _cloud(moved, nrm @ truth[:3, :3], camera)
+    if discount == "noise":
+        source.sigma[wall] = 0.3
+    else:
+        source.weight[wall] = 0.0
+    transform, _, converged = plane_to_plane(Level(source), Level(_cloud(pts, nrm, camera)), np.eye(4), center, 0.1, FineConfig())
+    err = log_about(transform @ poses.invert(truth), center)
+    assert converged and wall.sum() > 10 * 80  # the box face towards +z: 80 points
+    # Measured 7e-5° / 0.05 mm (noise) and exact (weight); undiscounted, 0.010° / 18.4 mm.
+    assert np.degrees(np.linalg.norm(err[:3])) < 1e-3 and np.linalg.norm(err[3:]) < 5e-4
 
 # --- whole stage on synthetic scenes -------------------------------------------------
 

@@ -177,8 +177,9 @@ class FineConfig(_Strict):
     )
     gicp_covariance: Literal["plane", "neighbours"] = Field(
         "plane",
-        description="with method gicp, each point's covariance: 'plane' = a thin disc along its band normal (plane-to-plane "
-        "GICP on the planarity-filtered, snapped normals, solved by rigcal: the same result in every run), 'neighbours' = "
+        description="with method gicp, each point's covariance: 'plane' = a thin disc along its band normal, as thick as its "
+        "depth noise (plane-to-plane GICP on the planarity-filtered, snapped normals, solved by rigcal: the same result "
+        "in every run), 'neighbours' = "
         "estimated from its 20 nearest points by small_gicp or Open3D "
         "(furnished room 0.43°/30 mm against 0.15°/14 mm with 'plane')",
     )

@@ -21,7 +21,8 @@ By default the coarsest level is solved by GICP, which matches every point
 basin where planar patches alone leave a direction weak (along a corridor);
 the finer levels are point-to-plane, whose residuals define the edge.
 ``method = "gicp"`` runs GICP on every level (plane-to-plane on the band
-normals by default, solved here; or small_gicp / Open3D on neighbourhood
+normals by default, each point's disc as thick as its depth noise, solved
+here; or small_gicp / Open3D on neighbourhood
 covariances) and keeps only the observable part of its result; its edge
 information is the point-to-plane Hessian at the GICP solution (GICP's own
 Hessian has the arbitrary scale of its regularised covariances).
@@ -151,6 +152,11 @@ def facing_alike(source_normals: np.ndarray, transform: np.ndarray, target_norma
     return np.einsum("ij,ij->i", turned, target_normals) >= np.cos(np.radians(config.max_normal_angle_deg))
 
 
+def noise_variance(cloud: BandCloud, config: FineConfig) -> np.ndarray:
+    """Each point's variance along its normal: random noise and ``bias_weighting`` of the expected depth bias."""
+    return cloud.sigma**2 + config.bias_weighting * cloud.bias**2
+
+
 def match(
     source: BandCloud,
     target: Level,
@@ -172,7 +178,7 @@ def match(
     # Random noise and the smooth depth bias: the bias does not average down
     # with pooling, so it caps how much a densely sampled near patch can count.
     bias2 = source.bias[src] ** 2 + tc.bias[tgt] ** 2
-    sigma2 = source.sigma[src] ** 2 + tc.sigma[tgt] ** 2 + config.bias_weighting * bias2
+    sigma2 = noise_variance(source, config)[src] + noise_variance(tc, config)[tgt]
     rw = r / np.sqrt(sigma2)
     # The robust scale is estimated per kind of surface: thousands of floor
     # residuals would otherwise set a scale that declares the misaligned wall
@@ -367,21 +373,31 @@ def _small_gicp(src: Level, tgt: Level, transform: np.ndarray, gate: float, conf
     return np.array(result.T_target_source), int(result.iterations), bool(result.converged)
 
 
-PLANE_THICKNESS = 1e-3  # GICP "plane" covariance: variance along the normal, relative to 1 within the plane
+PLANE_THICKNESS = 1e-3  # GICP "plane" covariance: variance along the normal, relative to that within the plane
 
 
-def plane_covariances(normals: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) thin discs along the normals: Segal et al.'s plane-to-plane covariances."""
-    return np.eye(3)[None] - (1.0 - PLANE_THICKNESS) * normals[:, :, None] * normals[:, None, :]
+def plane_covariances(normals: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) thin discs along the normals (Segal et al.'s plane-to-plane covariances), ``variance``
+    along each normal and ``variance / PLANE_THICKNESS`` within its plane."""
+    along = normals[:, :, None] * normals[:, None, :]
+    return variance[:, None, None] * (along + (np.eye(3)[None] - along) / PLANE_THICKNESS)
 
 
 def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarray, gate: float, config: FineConfig):
     """Plane-to-plane GICP (Segal et al. 2009) by Gauss-Newton; the same result in every run.
 
     Each nearest-neighbour match ``d = C(p) − q`` within the gate costs
-    ``dᵀ (Σ_q + R Σ_p Rᵀ)⁻¹ d``, every point's covariance a thin disc along
-    its band normal (:func:`plane_covariances`). Open3D's
-    ``registration_generalized_icp`` minimises the same cost but sums its
+    ``w_p dᵀ (Σ_q + R Σ_p Rᵀ)⁻¹ d``, every point's covariance a thin disc along
+    its band normal (:func:`plane_covariances`) as thick as its depth noise
+    (:func:`noise_variance`, the point-to-plane residuals' σ), ``w_p`` the
+    voxels the source point stands for (floor thinning). Unweighted discs of
+    one thickness for every point gave the 6-camera corridor 0.318° / 49 mm
+    against 0.212° / 41 mm, and over three draws of each scene kind 1.13×,
+    1.11× and 1.19× point-to-plane's rotation error against 1.08×, 1.01×
+    and 1.07× (and 1.34× its translation error on the bare room, now 0.89×).
+
+    With every ``w_p`` 1, Open3D's ``registration_generalized_icp`` given
+    these covariances minimises the same cost, but sums its
     reductions on several threads in no fixed order, so the same file gave
     0.1485° / 13.57 mm, 0.1553° / 14.12 mm and 0.1563° / 14.02 mm in three
     runs; here every sum is numpy's, fixed by the data. Steps are taken about
@@ -391,7 +407,8 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     them (furnished 0.169° / 17.3 mm against 0.123° / 14.9 mm with it).
     """
     transform = np.array(initial, dtype=float)
-    source_cov, target_cov = plane_covariances(src.cloud.normals), plane_covariances(tgt.cloud.normals)
+    source_cov = plane_covariances(src.cloud.normals, noise_variance(src.cloud, config))
+    target_cov = plane_covariances(tgt.cloud.normals, noise_variance(tgt.cloud, config))
     settling = Settling(config, center)
     for it in range(1, config.max_iterations + 1):
         moved = poses.transform_points(transform, src.cloud.points)
@@ -401,6 +418,7 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
             return transform, it, False
         rotation = transform[:3, :3]
         info = _inverse_symmetric(target_cov[idx[near]] + rotation @ source_cov[near] @ rotation.T)
+        info *= src.cloud.weight[near][:, None, None]
         d = moved[near] - tgt.cloud.points[idx[near]]
         jac = np.zeros((len(near), 3, 6))
         jac[:, :, :3] = -_skew(moved[near] - center)  # C(p) moves by ω × (p − c) = −[p − c]ₓ ω
