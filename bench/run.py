@@ -355,7 +355,8 @@ def render_long_replay(long: dict | None) -> list[str]:
 
 def render(cases: list[Case], quick: bool, validation: list[dict] | None = None, started_index: float | None = None,
            reran: list[str] | None = None, ended_index: float | None = None, long_replay: dict | None = None,
-           validation_vga: list[dict] | None = None, validation_low: list[dict] | None = None) -> str:
+           validation_vga: list[dict] | None = None, validation_low: list[dict] | None = None,
+           reran_at: dict[str, str] | None = None) -> str:
     import datetime
 
     lines = [
@@ -365,7 +366,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
         "",
         f"**Machine:** {machine(started_index, ended_index)}.",
         "",
-        *([f"Run again with later code after the full run (`bench/run.py --from-results … --rerun …`): {'; '.join(f'*{name}*' for name in reran)}.", ""]
+        *([f"Run again with later code after the full run (`bench/run.py --from-results … --rerun …`): {_reran_text(reran, reran_at or {})}.", ""]
           if reran else []),
         "The *speed index* is the best of 3 runs of a fixed single-core Python loop on the machine that day: the",
         "same virtual machine type is not equally fast every day, so times from different runs compare only relative to it.",
@@ -720,6 +721,20 @@ def _speed_budget(cases: list[Case]) -> list[str]:
     return lines
 
 
+def _reran_text(reran: list[str], reran_at: dict[str, str]) -> str:
+    """The cases run again, grouped by the commit they ran at (where it was recorded)."""
+    by_commit: dict[str, list[str]] = {}
+    for name in reran:
+        by_commit.setdefault(reran_at.get(name, ""), []).append(f"*{name}*")
+    return "; ".join((f"at `{commit}`: " if commit else "") + "; ".join(names) for commit, names in by_commit.items())
+
+
+def _head_commit() -> str:
+    """The commit of the code being measured (empty outside a git checkout)."""
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
+    return out.stdout.strip() if out.returncode == 0 else ""
+
+
 def save_results(path: Path, cases: list[Case], results: dict) -> None:
     """``results.json``: every case's results plus the run's other records (validation, speed indexes, reran)."""
     path.mkdir(parents=True, exist_ok=True)
@@ -732,7 +747,7 @@ def write_document(out: Path, cases: list[Case], quick: bool, results: dict) -> 
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(render(cases, quick, results.get("validation"), results.get("speed_index"), results.get("reran"),
                           results.get("speed_index_end"), results.get("long_replay"), results.get("validation_vga"),
-                          results.get("validation_low")))
+                          results.get("validation_low"), results.get("reran_at")))
     (out.parent / "bench_accuracy.svg").write_text(accuracy_svg(cases))
     print(f"wrote {out}")
 
@@ -781,6 +796,7 @@ def main() -> int:
             print("    ", json.dumps(case.results), flush=True)
         if args.rerun:
             saved["reran"] = list(dict.fromkeys(saved.get("reran", []) + args.rerun))
+            saved["reran_at"] = {**saved.get("reran_at", {}), **dict.fromkeys(args.rerun, _head_commit())}
             save_results(args.work, cases, saved)
         write_document(args.out, cases, False, saved)
         return 0
