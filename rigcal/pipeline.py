@@ -28,6 +28,7 @@ from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, rig
 from .rig import Dataset, Rig, check_dataset
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain, stage_defects
 from .unproject import UnprojectConfig, unproject
+from .upright import convention_warnings
 
 BAND_Y = (-0.05, 0.30)  # the near-floor band for figures and exports, metres above the floor
 
@@ -195,7 +196,8 @@ def refine(
     configs = stage_configs(chain, stages, config or {}, config_source)
 
     ctx = StageContext(dataset, start, progress)
-    for message in dataset.warnings:
+    conventions = convention_warnings(start)
+    for message in dataset.warnings + conventions:
         ctx.warn("input", message)
     # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
     if init is not None and (own := [n for n in start.names if n not in init.world_from_sensor]):
@@ -205,7 +207,12 @@ def refine(
     for name in chain:
         ctx.progress(f"stage {name}: {stages[name].summary}")
         began = time.perf_counter()
-        report = stages[name]().run(ctx, configs[name])
+        try:
+            report = stages[name]().run(ctx, configs[name])
+        except CalibrationError as exc:  # the run ends here, and its warnings with it: the likeliest cause goes along
+            if conventions:
+                raise CalibrationError(f"{exc}. Perhaps because {conventions[0]}") from None
+            raise
         report.seconds = time.perf_counter() - began
         report.config = configs[name].model_dump(mode="json")
         reports.append(report)

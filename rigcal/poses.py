@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 UP = np.array([0.0, 1.0, 0.0])  # world +Y (DESIGN.md conventions)
+#: Maps REP 103 (Z-up) world coordinates to rigcal's Y-up world: x = x_ros, y = z_ros, z = -y_ros.
+RIGCAL_FROM_ROS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:

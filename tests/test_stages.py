@@ -97,7 +97,7 @@ def test_third_party_stage_runs_through_refine(third_party, make_rig):
     np.testing.assert_allclose(result.rig.world_from_camera["cam0"], rig.world_from_camera["cam0"])
     assert result.rig.world_from_camera["cam1"][1, 3] == pytest.approx(rig.world_from_camera["cam1"][1, 3] + 0.25)
     assert result.reports[0].config == {"dy": 0.25}
-    assert result.warnings[0].cameras == ("cam1",)
+    assert [w.cameras for w in result.warnings if w.stage == "shift"] == [("cam1",)]  # (random poses: "input" may warn too)
 
 
 def test_bad_stage_config_names_the_field(third_party, make_rig, tmp_path):

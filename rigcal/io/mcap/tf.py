@@ -23,8 +23,7 @@ from .text import list_text, natural_key
 if TYPE_CHECKING:
     from .collect import Pass
 
-#: Maps REP 103 (Z-up) world coordinates to rigcal's Y-up world: x = x_ros, y = z_ros, z = -y_ros.
-RIGCAL_FROM_ROS = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+RIGCAL_FROM_ROS = poses.RIGCAL_FROM_ROS
 
 
 def rigcal_from_ros(ros_world_from_camera: np.ndarray) -> np.ndarray:
