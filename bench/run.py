@@ -466,6 +466,11 @@ def render_uncertainty(cases: list[Case]) -> list[str]:
     return lines + render_levelling(synthetic)
 
 
+def _levelling_key(c: Case) -> tuple:
+    """What decides a case's ground stage: its scene and initial errors, not the ICP stage's settings."""
+    return (c.scene, c.noise, c.seed, c.init_rotation, c.init_translation, c.cameras, c.width, c.height, c.frames)
+
+
 def render_levelling(synthetic: list[Case]) -> list[str]:
     """The levelling accuracy rx, rz and ty count for both cameras, against the levelling errors the cases had."""
     from rigcal_icp.config import GraphConfig
@@ -476,8 +481,10 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
              "the cameras were levelled on, so they cannot see it. The levelling errors every camera (the reference too) had:", "",
              "| noise | cameras | tilt rms per axis | height rms |", "|---|---|---|---|"]
     for noise in dict.fromkeys(c.noise for c in synthetic):
-        # (a case run again with the accuracy stated has the same scene and the same ground stage: counted once)
-        runs = [c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and not c.stated and "levelling" in c.results["rigcal"]]
+        # (cases that differ only in what the ICP stage is told, its method or the stated accuracy, have the same
+        # scene and the same ground stage: counted once)
+        levelled = {_levelling_key(c): c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and "levelling" in c.results["rigcal"]}
+        runs = list(levelled.values())
         tilt = np.array([v for r in runs for v in r["tilt_deg"]])
         height = np.array([v for r in runs for v in r["height_mm"]])
         if len(tilt):  # a tilt's two axes share its square
@@ -566,6 +573,9 @@ def render_targets(cases: list[Case]) -> list[str]:
         return []
     lines = ["", "## Issue #4's targets against these measurements", "", "| target | measured | met |", "|---|---|---|"]
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
+    lines += ["", "GICP is compared with point-to-plane on three draws of each scene kind, their worst-camera errors summed:",
+              "one draw's ratio is mostly that draw's noise (at 1f92319 the same code gave the corridor 1.71×, 0.96× and",
+              "1.01× by rotation on seeds 1, 2 and 3)."]
     unbiased = _find(cases, scene="furnished", noise="unbiased", init_rotation=1.0)
     without_bias = []
     realistic = _find(cases, scene="furnished", noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
@@ -687,7 +697,7 @@ def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool]:
     seeds = [p.seed for p, _ in both]
     per_draw = ", ".join(f"{max(_gicp_ratio([p], [g])):.2f}×" for p, g in both)
     over = f"seeds {', '.join(map(str, seeds))} summed" if len(seeds) > 1 else f"seed {seeds[0]}"
-    measured = f"{over}: {rot:.2f}× rotation, {trans:.2f}× translation" + (f" (each draw: {per_draw})" if len(seeds) > 1 else "")
+    measured = f"{over}: {rot:.2f}× rotation, {trans:.2f}× translation" + (f" (each draw, the worse of the two: {per_draw})" if len(seeds) > 1 else "")
     return f"{scene}: GICP within 1.5× of point-to-plane", measured, max(rot, trans) <= 1.5
 
 
