@@ -466,11 +466,6 @@ def render_uncertainty(cases: list[Case]) -> list[str]:
     return lines + render_levelling(synthetic)
 
 
-def _levelling_key(c: Case) -> tuple:
-    """What decides a case's ground stage: its scene and initial errors, not the ICP stage's settings."""
-    return (c.scene, c.noise, c.seed, c.init_rotation, c.init_translation, c.cameras, c.width, c.height, c.frames)
-
-
 def render_levelling(synthetic: list[Case]) -> list[str]:
     """The levelling accuracy rx, rz and ty count for both cameras, against the levelling errors the cases had."""
     from rigcal_icp.config import GraphConfig
@@ -481,10 +476,10 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
              "the cameras were levelled on, so they cannot see it. The levelling errors every camera (the reference too) had:", "",
              "| noise | cameras | tilt rms per axis | height rms |", "|---|---|---|---|"]
     for noise in dict.fromkeys(c.noise for c in synthetic):
-        # (cases that differ only in what the ICP stage is told, its method or the stated accuracy, have the same
-        # scene and the same ground stage: counted once)
-        levelled = {_levelling_key(c): c.results["rigcal"]["levelling"] for c in synthetic if c.noise == noise and "levelling" in c.results["rigcal"]}
-        runs = list(levelled.values())
+        # (the figures are of the final calibration: a scene refined again with GICP or the accuracy stated differs a
+        # little, and would count the same scene twice; only the default settings' rows count)
+        runs = [c.results["rigcal"]["levelling"] for c in synthetic
+                if c.noise == noise and c.method == "point_to_plane" and not c.stated and "levelling" in c.results["rigcal"]]
         tilt = np.array([v for r in runs for v in r["tilt_deg"]])
         height = np.array([v for r in runs for v in r["height_mm"]])
         if len(tilt):  # a tilt's two axes share its square
@@ -546,8 +541,8 @@ def render_targets(cases: list[Case]) -> list[str]:
             if recipe and "failed" not in recipe:
                 ratio = recipe["translation_mm"] / max(r["translation_mm"], 1e-3)
                 add(f"{scene}: at least 3× lower error than the Open3D recipe", f"{ratio:.1f}× (translation)", ratio >= 3)
-            if gicp:
-                add(*_gicp_target(cases, scene))
+            if gicp and (target := _gicp_target(cases, scene)):
+                add(*target)
     for c in cases:  # the same scene kind drawn again: the basin must not depend on the draw
         truth = c.results.get("from_truth")
         if c.group == "accuracy" and c.seed != 1 and truth and "translation_mm" in c.results.get("rigcal", {}):
@@ -573,9 +568,7 @@ def render_targets(cases: list[Case]) -> list[str]:
         return []
     lines = ["", "## Issue #4's targets against these measurements", "", "| target | measured | met |", "|---|---|---|"]
     lines += [f"| {t} | {m} | {'yes' if ok else '**no**'} |" for t, m, ok in rows]
-    lines += ["", "GICP is compared with point-to-plane on three draws of each scene kind, their worst-camera errors summed:",
-              "one draw's ratio is mostly that draw's noise (at 1f92319 the same code gave the corridor 1.71×, 0.96× and",
-              "1.01× by rotation on seeds 1, 2 and 3)."]
+    lines += _gicp_method(cases)
     unbiased = _find(cases, scene="furnished", noise="unbiased", init_rotation=1.0)
     without_bias = []
     realistic = _find(cases, scene="furnished", noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
@@ -676,39 +669,65 @@ def render_targets(cases: list[Case]) -> list[str]:
     return lines
 
 
-def _gicp_ratio(p2p: list[Case], gicp: list[Case]) -> tuple[float, float]:
-    """GICP's worst-camera errors summed over the draws against point-to-plane's: (rotation, translation) ratios."""
-    def total(runs: list[Case], key: str) -> float:
-        return sum(c.results["rigcal"][key] for c in runs)
+def _gicp_draws(cases: list[Case], scene: str) -> list[tuple[Case, Case]]:
+    """(point-to-plane, GICP) on each draw of ``GICP_SEEDS`` where both ran and point-to-plane has an error to divide by."""
+    out = []
+    for seed in GICP_SEEDS:
+        p = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=seed)
+        g = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=seed)
+        if p and g and p.results["rigcal"]["rotation_deg"] > 0 and p.results["rigcal"]["translation_mm"] > 0:
+            out.append((p, g))
+    return out
 
-    return total(gicp, "rotation_deg") / total(p2p, "rotation_deg"), total(gicp, "translation_mm") / total(p2p, "translation_mm")
+
+def _gicp_ratio(p2p: Case, gicp: Case) -> tuple[float, float]:
+    """GICP's worst-camera error over point-to-plane's on one draw: (rotation, translation)."""
+    a, b = p2p.results["rigcal"], gicp.results["rigcal"]
+    return b["rotation_deg"] / a["rotation_deg"], b["translation_mm"] / a["translation_mm"]
 
 
-def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool]:
-    """GICP within 1.5× of point-to-plane: on the draws of ``GICP_SEEDS`` that both ran, their errors summed.
+def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool] | None:
+    """GICP within 1.5× of point-to-plane: each draw's ratio, averaged over the draws of ``GICP_SEEDS`` that ran.
 
     One draw's ratio is mostly that draw's noise: at 1f92319 the same code gave the corridor 1.71×, 0.96× and
-    1.01× by rotation on seeds 1, 2 and 3, the furnished room 0.88×, 1.61× and 1.05×.
+    1.01× by rotation on seeds 1, 2 and 3, the furnished room 0.88×, 1.61× and 1.05× (measured beside the bench).
     """
-    both = [(p, g) for seed in GICP_SEEDS
-            if (p := _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=seed))
-            and (g := _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=seed))]
-    rot, trans = _gicp_ratio([p for p, _ in both], [g for _, g in both])
-    seeds = [p.seed for p, _ in both]
-    per_draw = ", ".join(f"{max(_gicp_ratio([p], [g])):.2f}×" for p, g in both)
-    over = f"seeds {', '.join(map(str, seeds))} summed" if len(seeds) > 1 else f"seed {seeds[0]}"
-    measured = f"{over}: {rot:.2f}× rotation, {trans:.2f}× translation" + (f" (each draw, the worse of the two: {per_draw})" if len(seeds) > 1 else "")
+    draws = _gicp_draws(cases, scene)
+    if not draws:
+        return None
+    ratios = np.array([_gicp_ratio(p, g) for p, g in draws])
+    rot, trans = ratios.mean(axis=0)
+    first_p, first_g = draws[0]
+    a, b = first_p.results["rigcal"], first_g.results["rigcal"]
+    first = (f"seed {first_p.seed}: {b['rotation_deg']:.3f}° / {b['translation_mm']:.1f} mm against "
+             f"{a['rotation_deg']:.3f}° / {a['translation_mm']:.1f} mm")
+    if len(draws) == 1:
+        measured = f"{first}: {max(rot, trans):.2f}×"
+    else:
+        per_draw = ", ".join(f"{r.max():.2f}×" for r in ratios)
+        measured = (f"mean over seeds {', '.join(str(p.seed) for p, _ in draws)}: {rot:.2f}× rotation, {trans:.2f}× "
+                    f"translation (each draw, the worse of the two: {per_draw}; {first})")
     return f"{scene}: GICP within 1.5× of point-to-plane", measured, max(rot, trans) <= 1.5
+
+
+def _gicp_method(cases: list[Case]) -> list[str]:
+    """How GICP is compared with point-to-plane, where more than one draw of a scene ran."""
+    draws = [d for scene in ("furnished", "bare", "corridor") if (d := _gicp_draws(cases, scene))]
+    if not draws or max(len(d) for d in draws) < 2:
+        return []
+    each = [max(_gicp_ratio(p, g)) for d in draws for p, g in d]
+    counts = "–".join(str(n) for n in sorted({len(d) for d in draws}))
+    return ["", f"GICP is judged against point-to-plane on the mean of each draw's ratio, over {counts} draws of each scene kind:",
+            f"one draw's ratio is mostly that draw's noise (here each draw's worse ratio runs from {min(each):.2f}× to {max(each):.2f}×)."]
 
 
 def _gicp_note(cases: list[Case]) -> list[str]:
     """The scenes where GICP misses 1.5× of point-to-plane, with the figures."""
     out = []
     for scene in ("furnished", "bare", "corridor"):
-        if _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="gicp", seed=GICP_SEEDS[0]):
-            target, measured, met = _gicp_target(cases, scene)
-            if not met:
-                out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {measured}.")
+        target = _gicp_target(cases, scene)
+        if target and not target[2]:
+            out.append(f"- **GICP within 1.5× of point-to-plane ({scene})**: {target[1]}.")
     return out
 
 
@@ -736,12 +755,12 @@ def _reran_text(reran: list[str], reran_at: dict[str, str]) -> str:
     by_commit: dict[str, list[str]] = {}
     for name in reran:
         by_commit.setdefault(reran_at.get(name, ""), []).append(f"*{name}*")
-    return "; ".join((f"at `{commit}`: " if commit else "") + "; ".join(names) for commit, names in by_commit.items())
+    return ". ".join((f"at `{commit}`: " if commit else "") + ", ".join(names) for commit, names in by_commit.items())
 
 
 def _head_commit() -> str:
-    """The commit of the code being measured (empty outside a git checkout)."""
-    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
+    """The commit of the code being measured, ``-dirty`` if the tree has changes (empty outside a git checkout)."""
+    out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=HERE, capture_output=True, text=True)
     return out.stdout.strip() if out.returncode == 0 else ""
 
 

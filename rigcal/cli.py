@@ -425,6 +425,11 @@ def inspect(
         if (frames and DECIMATED in message) or message in told:
             continue  # inspect pools a few frames on purpose; the recording's health was told above
         out.print(f"[yellow]warning[/yellow]: {message}")
+    if all(dataset.has_initial_pose.get(n) for n in dataset.rig.names):
+        from .upright import convention_warnings
+
+        for message in convention_warnings(dataset.rig, mcap="mcap" in dataset.meta):
+            out.print(f"[yellow]warning[/yellow]: {message}")
 
 
 INSPECT_FRAMES = 5  # depth frames per camera `rigcal inspect` pools from an MCAP recording ...

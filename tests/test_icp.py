@@ -722,6 +722,26 @@ def test_plane_to_plane_gicp_weighs_each_point_by_its_noise_and_its_voxels(disco
     # Measured 7e-5° / 0.05 mm (noise) and exact (weight); undiscounted, 0.010° / 18.4 mm.
     assert np.degrees(np.linalg.norm(err[:3])) < 1e-3 and np.linalg.norm(err[3:]) < 5e-4
 
+
+def test_a_source_point_of_weight_two_counts_as_two_points():
+    """The weight multiplies a match's cost once (not squared): the shifted wall's points at weight 2 move the pair
+    exactly as the same points given twice at weight 1."""
+    pts, nrm, camera = _box_room()
+    center = pts.mean(axis=0)
+    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
+    moved = poses.transform_points(poses.invert(truth), pts)
+    normals = nrm @ truth[:3, :3]
+    wall = (np.abs(nrm[:, 2]) > 0.9) & (pts[:, 2] < -2.4)
+    moved[wall] += 0.02 * normals[wall]
+    target = Level(_cloud(pts, nrm, camera))
+    weighted = _cloud(moved, normals, camera)
+    weighted.weight[wall] = 2.0
+    twice = _cloud(np.vstack([moved, moved[wall]]), np.vstack([normals, normals[wall]]), camera)
+    a, _, _ = plane_to_plane(Level(weighted), target, np.eye(4), center, 0.1, FineConfig())
+    b, _, _ = plane_to_plane(Level(twice), target, np.eye(4), center, 0.1, FineConfig())
+    assert np.abs(log_about(a @ poses.invert(b), center)).max() < 1e-9
+    assert np.linalg.norm(log_about(a @ poses.invert(truth), center)[3:]) > 5e-3  # the wall pulls: the test can see weights
+
 # --- whole stage on synthetic scenes -------------------------------------------------
 
 

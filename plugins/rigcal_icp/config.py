@@ -181,7 +181,7 @@ class FineConfig(_Strict):
         "depth noise (plane-to-plane GICP on the planarity-filtered, snapped normals, solved by rigcal: the same result "
         "in every run), 'neighbours' = "
         "estimated from its 20 nearest points by small_gicp or Open3D "
-        "(furnished room 0.43°/30 mm against 0.15°/14 mm with 'plane')",
+        "(furnished room 0.30°/24 mm against 0.10°/17 mm with 'plane', at b3a7652)",
     )
     gicp_backend: Literal["auto", "small_gicp", "open3d"] = Field(
         "auto",

@@ -392,9 +392,10 @@ def plane_to_plane(src: Level, tgt: Level, initial: np.ndarray, center: np.ndarr
     (:func:`noise_variance`, the point-to-plane residuals' σ), ``w_p`` the
     voxels the source point stands for (floor thinning). Unweighted discs of
     one thickness for every point gave the 6-camera corridor 0.318° / 49 mm
-    against 0.212° / 41 mm, and over three draws of each scene kind 1.13×,
-    1.11× and 1.19× point-to-plane's rotation error against 1.08×, 1.01×
-    and 1.07× (and 1.34× its translation error on the bare room, now 0.89×).
+    against 0.212° / 41 mm; over three draws of each scene kind (furnished,
+    bare, corridor) their errors were on average 1.18×, 1.09× and 1.23×
+    point-to-plane's in rotation and 1.15×, 1.31× and 1.12× in translation,
+    against 1.19×, 1.05×, 1.07× and 1.15×, 0.85×, 1.01× now.
 
     With every ``w_p`` 1, Open3D's ``registration_generalized_icp`` given
     these covariances minimises the same cost, but sums its
