@@ -523,3 +523,46 @@ def test_a_hole_one_pixel_deep_makes_no_flying_pixels_around_it():
     step = depth.copy()
     step[:, 80:] += 1.0  # a real jump between two valid pixels still is one
     assert flying_pixel_mask(np.where(holes, np.nan, step), 0.03)[:, 79:81].any()
+
+
+def test_a_camera_with_scattered_holes_is_levelled_on_one_sided_normals():
+    """30 % random single-pixel holes (stereo depth thresholded on its confidence) left 96 % of the points without
+    both grid neighbours, so without a normal, and no camera a floor (exit 3). Past half, a camera's normals are taken
+    one-sided, and it is levelled about as well as without the holes."""
+    import dataclasses
+
+    from rigcal_ground.points import camera_points
+    from rigcal_ground.stage import ONE_SIDED_ABOVE
+
+    s = scene()
+    rng = np.random.default_rng(0)
+    holed = {n: dataclasses.replace(o, depth=np.where(rng.random(o.depth.shape) < 0.3, np.nan, o.depth).astype(np.float32))
+             for n, o in s.observations.items()}
+    ctx, report = run(s.initial, holed)
+    assert report.failed == [] and len(report.cameras) == len(s.initial.names)
+    clean, _ = run(s.initial, s.observations)
+    for name in s.initial.names:
+        holed_tilt = poses.tilt_deg(ctx.rig.world_from_camera[name], s.truth.world_from_camera[name])
+        clean_tilt = poses.tilt_deg(clean.rig.world_from_camera[name], s.truth.world_from_camera[name])
+        assert holed_tilt < clean_tilt + 0.05, (name, holed_tilt, clean_tilt)
+    cloud = camera_points(StageContext(Dataset(s.initial, holed, Path("synthetic"))), GroundConfig().unproject)["cam0"]
+    strict = grid_normals(cloud.points, s.initial.sensors["cam0"].intrinsics, GroundConfig().unproject.stride, 3)
+    assert np.isnan(strict[:, 0]).mean() > ONE_SIDED_ABOVE
+
+
+def test_one_sided_normals_are_the_central_ones_where_both_neighbours_are_there():
+    """On a tilted plane with a few holes: one-sided normals equal the central ones wherever both exist, and are
+    the plane's normal where only one-sided ones exist."""
+    intr = Intrinsics(100.0, 100.0, 39.5, 29.5, 80, 60)
+    v, u = np.mgrid[0:60, 0:80]
+    rays = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u, float)], axis=-1).reshape(-1, 3)
+    normal = np.array([0.2, -0.9, -0.3]) / np.linalg.norm([0.2, -0.9, -0.3])
+    points = rays * (2.0 / -(rays @ normal))[:, None]  # the plane normal·p = -2, the camera on its normal's side
+    keep = np.random.default_rng(1).random(len(points)) > 0.2
+    central = grid_normals(points[keep], intr, 1, 2)
+    sided = grid_normals(points[keep], intr, 1, 2, one_sided=True)
+    both = ~np.isnan(central[:, 0])
+    assert both.mean() < 0.6 and (~np.isnan(sided[:, 0])).mean() > 0.85  # measured 0.35 and 0.90
+    np.testing.assert_allclose(sided[both], central[both], atol=1e-6)
+    only = ~both & ~np.isnan(sided[:, 0])
+    np.testing.assert_allclose(np.abs(sided[only] @ normal), 1.0, atol=1e-4)

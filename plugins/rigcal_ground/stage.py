@@ -24,6 +24,12 @@ from .plane import Plane, PlaneFit, PlanePoints, find_planes
 from .points import camera_points, camera_seed, subsample
 
 FLOOR_CACHE_KEY = "floor"  # {name: Plane}: the floor in the camera frame, normal toward the camera
+# Central differences need both neighbours along u and v; where scattered holes (stereo depth thresholded on its
+# confidence) leave more than this share of a camera's points without, its normals are taken one-sided instead.
+# 640×360, 30 % random holes: 96 % without a normal and no floor for any camera (exit 3); one-sided 0.111° /
+# 23.7 mm, against 0.101° / 21.2 mm with no holes. Not the default: everywhere, one-sided normals moved the
+# bench's corridor from 0.185° / 43.3 mm to 0.208° / 48.1 mm. The bench scenes leave 3-18 % without, NYU 30 %.
+ONE_SIDED_ABOVE = 0.5
 
 
 class GroundStage:
@@ -85,6 +91,8 @@ class GroundStage:
         rng = np.random.default_rng(seed)
         intrinsics = ctx.rig.sensors[name].intrinsics
         normals = grid_normals(cloud.points, intrinsics, config.unproject.stride, config.planes.normal_step)
+        if np.isnan(normals[:, 0]).mean() > ONE_SIDED_ABOVE:  # scattered holes: most points lack a neighbour
+            normals = grid_normals(cloud.points, intrinsics, config.unproject.stride, config.planes.normal_step, one_sided=True)
         fitted = subsample(PlanePoints(cloud.points, cloud.sigma, normals), config.planes.fit_points, rng)
         up = poses.up_in_camera(ctx.rig.world_from_camera[name])
         return find_planes(fitted, up, config.planes, rng, seed)
