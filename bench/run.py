@@ -541,7 +541,7 @@ def render_targets(cases: list[Case]) -> list[str]:
             if recipe and "failed" not in recipe:
                 ratio = recipe["translation_mm"] / max(r["translation_mm"], 1e-3)
                 add(f"{scene}: at least 3× lower error than the Open3D recipe", f"{ratio:.1f}× (translation)", ratio >= 3)
-            if gicp and (target := _gicp_target(cases, scene)):
+            if target := _gicp_target(cases, scene):
                 add(*target)
     for c in cases:  # the same scene kind drawn again: the basin must not depend on the draw
         truth = c.results.get("from_truth")
@@ -680,6 +680,12 @@ def _gicp_draws(cases: list[Case], scene: str) -> list[tuple[Case, Case]]:
     return out
 
 
+def _gicp_failed(cases: list[Case], scene: str) -> list[int]:
+    """The draws on which the GICP case was run and gave no result (a miss, not a draw to leave out)."""
+    return [c.seed for c in cases if c.group == "accuracy" and c.scene == scene and c.method == "gicp" and c.noise == "realistic"
+            and c.init_rotation == 1.0 and not c.stated and c.results and "translation_mm" not in c.results.get("rigcal", {})]
+
+
 def _gicp_ratio(p2p: Case, gicp: Case) -> tuple[float, float]:
     """GICP's worst-camera error over point-to-plane's on one draw: (rotation, translation)."""
     a, b = p2p.results["rigcal"], gicp.results["rigcal"]
@@ -692,7 +698,10 @@ def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool] | None:
     One draw's ratio is mostly that draw's noise: at 1f92319 the same code gave the corridor 1.71×, 0.96× and
     1.01× by rotation on seeds 1, 2 and 3, the furnished room 0.88×, 1.61× and 1.05× (measured beside the bench).
     """
-    draws = _gicp_draws(cases, scene)
+    draws, failed = _gicp_draws(cases, scene), _gicp_failed(cases, scene)
+    target = f"{scene}: GICP within 1.5× of point-to-plane"
+    if failed:
+        return target, f"GICP gave no result on seed(s) {', '.join(map(str, failed))}", False
     if not draws:
         return None
     ratios = np.array([_gicp_ratio(p, g) for p, g in draws])
@@ -707,7 +716,7 @@ def _gicp_target(cases: list[Case], scene: str) -> tuple[str, str, bool] | None:
         per_draw = ", ".join(f"{r.max():.2f}×" for r in ratios)
         measured = (f"mean over seeds {', '.join(str(p.seed) for p, _ in draws)}: {rot:.2f}× rotation, {trans:.2f}× "
                     f"translation (each draw, the worse of the two: {per_draw}; {first})")
-    return f"{scene}: GICP within 1.5× of point-to-plane", measured, max(rot, trans) <= 1.5
+    return target, measured, max(rot, trans) <= 1.5
 
 
 def _gicp_method(cases: list[Case]) -> list[str]:

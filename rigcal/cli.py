@@ -426,9 +426,9 @@ def inspect(
             continue  # inspect pools a few frames on purpose; the recording's health was told above
         out.print(f"[yellow]warning[/yellow]: {message}")
     if all(dataset.has_initial_pose.get(n) for n in dataset.rig.names):
-        from .upright import convention_warnings
+        from .upright import convention_warnings, pose_source
 
-        for message in convention_warnings(dataset.rig, mcap="mcap" in dataset.meta):
+        for message in convention_warnings(dataset.rig, **pose_source(dataset)):
             out.print(f"[yellow]warning[/yellow]: {message}")
 
 

@@ -1,33 +1,29 @@
-"""Do the initial poses follow rigcal's axes, or another convention?
+"""Do the initial poses follow rigcal's axes? Cameras that look up say they may not.
 
 rigcal's world is +Y up and gravity-aligned, its camera axes OpenCV's (x
-right, y down, z forward; DESIGN.md). Files written by ROS tools often
+right, y down, z forward; DESIGN.md). Files written by other tools often
 follow another convention, and nothing in the depth says so: a room turned
 on its side is still a room. A Z-up world had the ground stage level the
 cameras on a wall (gravity 90° off, exit 0); a world that is a camera's own
-frame (y down) left it no floor at all (exit 3, "no camera sees a usable
-floor", no word why).
+frame (y down) left it no floor (exit 3, "no camera sees a usable floor",
+no word why).
 
-How the cameras hang gives it away. A rig calibrated on its floor has every
-camera looking down at that floor or about level, none up. A convention is
-named when reading the poses in it has every camera look down (none up by
-more than ``LEVEL_DEG``) and stand, on average, ``MARGIN_DEG`` more upright
-than the file's own axes have them, and the file's axes are implausible in
-one of two ways:
+The evidence used is one plain fact: a camera whose optical axis points
+``LOOKS_UP_DEG`` or more above the horizon in the input's world. A rig that
+is levelled on its floor looks down at it, so the warning names those
+cameras and asks whether the world is rigcal's. Guessing which convention
+the file follows instead went wrong too often to be worth it (an earlier
+version named camera body frames for OpenGL axes, whose "fix" left the
+cameras 120° off). A convention is named only when exactly one of the common
+mistakes (:func:`readings`) has every camera look down into the room,
+``DOWN_DEG`` to 90° below the horizon, and stand within ``UPRIGHT_DEG`` of
+upright; the true reading of a rig with a camera steeper than that fails the
+test, so such a rig gets the fact alone, or (rarely) a wrong name.
 
-- a camera looks up by ``LOOKS_UP_DEG`` or more (it could see no floor), or
-- every camera hangs ``SIDEWAYS_DEG`` or more from upright, their image-down
-  axes at least ``DOWNS_APART_DEG`` apart, while the other reading stands
-  each within ``UPRIGHT_DEG`` and has them face ways at least ``SPREAD_DEG``
-  apart. (Cameras that really look straight down, or hang portrait on one
-  bar, have their image-down axes about parallel, and read in a Z-up world
-  as cameras all facing about one way: the spreads keep them from being
-  taken for a mistake.)
-
-Where no convention explains it, a run that ends for want of a floor says
-which cameras look up (:func:`world_hint`). What it cannot tell: a file in
-another convention whose cameras all face about one way and none of which
-looks up in the file's axes, which gets no warning.
+What it cannot see: a file in another convention in which no camera looks
+up, such as a Z-up file whose cameras all face the way that becomes rigcal's
++z, or a corridor whose cameras face across it (they look down or level,
+rolled on their side, as cameras that really hang so would).
 """
 
 from __future__ import annotations
@@ -35,36 +31,45 @@ from __future__ import annotations
 import numpy as np
 
 from . import poses
-from .rig import Rig
+from .rig import Dataset, Rig
 
-LOOKS_UP_DEG = 15.0  # a camera looking this far above the horizon sees little floor or none
-LEVEL_DEG = 10.0  # ... and one looking no further up than this may (a level camera sees the floor below the image centre)
-MARGIN_DEG = 30.0  # a reading this much more upright on average than the file's is the likelier one
-SIDEWAYS_DEG = 60.0  # every camera this far from upright in the file's axes: on its side, upside down or straight down
-UPRIGHT_DEG = 45.0  # ... and each within this in the other reading
-SPREAD_DEG = 60.0  # ... facing ways at least this far apart there
-DOWNS_APART_DEG = 30.0  # ... and their image-down axes at least this far apart in the file's axes
+LOOKS_UP_DEG = 20.0  # a camera looking this far above the horizon sees little floor or none
+DOWN_DEG = 5.0  # under a named convention, every camera looks at least this far down ...
+UPRIGHT_DEG = 60.0  # ... and its image-down axis is within this of world down (a camera pitched up to 60°, hardly rolled)
 
 BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # ROS camera_link ← OpenCV axes
 _Z_UP = poses.RIGCAL_FROM_ROS[:3, :3]  # (x, y, z) → (x, z, −y): a Z-up world to rigcal's, as DESIGN.md maps ROS
 
-Z_UP = "the world were Z-up (ROS, REP 103) rather than +Y up"
-Y_UP = "the recording's world frame were Y-up rather than Z-up as REP 103 has it (rigcal turned it as a REP 103 frame)"
-BODY = "the poses were of each camera's body frame (x forward, y left, z up, as ROS camera_link) rather than its optical frame"
+_TO_RIGCAL = "x = x_ros, y = z_ros, z = −y_ros"
+Z_UP = f"the world is Z-up (ROS, REP 103): rigcal's world from it is {_TO_RIGCAL}"
+Y_UP = ("the recording's world frame was Y-up already, not Z-up as REP 103 has it: rigcal turned it once too often "
+        "(choose a REP 103 world frame with --world-frame)")
+Y_DOWN = "the world's y points down (a camera's or a wall marker's frame): rigcal's world from it is x, −y, −z"
+BODY = ("the poses are of each camera's body frame (x forward, y left, z up, as ROS camera_link), not its optical "
+        "frame: world_from_optical = world_from_body · [[0,0,1],[−1,0,0],[0,−1,0]]")
+OPENGL = "the camera axes are OpenGL's (x right, y up, z back): OpenCV's are x, −y, −z"
+_FLIP = np.diag([1.0, -1.0, -1.0])  # a half turn about x: y and z reversed
 
 
 def readings(mcap: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each mistake an input can carry: ``(left, right)`` such that the true rotation is ``left · R · right``.
+    """The common mistakes, alone and a world one with a camera one: ``(left, right)`` such that the true rotation
+    is ``left · R · right``. More readings make a wrong name less likely: one is named only if it alone explains
+    the cameras.
 
-    An HDF5 file's world may be Z-up; an MCAP recording's world is turned from REP 103 already, so the world
-    mistake left in it is a frame that was Y-up before that turn.
+    An HDF5 file's (or an initial calibration's) world may be Z-up; an MCAP recording's world is turned from
+    REP 103 by the reader already, so the world mistake left in it is a frame that was Y-up before that turn.
     """
-    world, turn = (Y_UP, _Z_UP.T) if mcap else (Z_UP, _Z_UP)
-    return {
-        world: (turn, np.eye(3)),
-        BODY: (np.eye(3), BODY_FROM_OPTICAL),
-        f"{world} and {BODY.replace('the poses were', 'they were')}": (turn, BODY_FROM_OPTICAL),
-    }
+    worlds = {"": np.eye(3), (Y_UP if mcap else Z_UP): _Z_UP.T if mcap else _Z_UP,
+              Y_DOWN: _FLIP @ _Z_UP.T if mcap else _FLIP}
+    cameras = {"": np.eye(3), BODY: BODY_FROM_OPTICAL, OPENGL: _FLIP}
+    return {"; and ".join(t for t in (w, c) if t): (left, right)
+            for w, left in worlds.items() for c, right in cameras.items() if w or c}
+
+
+def _twins(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Do two readings differ by a half turn about x of both the world and the cameras? Such twins turn every
+    camera alike as far as looking down and standing upright go, so the poses cannot tell them apart."""
+    return bool(np.allclose(_FLIP @ a[0], b[0]) and np.allclose(a[1] @ _FLIP, b[1]))
 
 
 def tilt_from_upright_deg(rotation: np.ndarray) -> float:
@@ -77,64 +82,45 @@ def looks_up_deg(rotation: np.ndarray) -> float:
     return float(np.degrees(np.arcsin(np.clip(rotation[:, 2] @ poses.UP, -1.0, 1.0))))
 
 
-def _looking_up(rig: Rig) -> dict[str, float]:
+def _plausible(rotation: np.ndarray) -> bool:
+    """Does a camera so turned look down into a room, standing about upright?"""
+    return looks_up_deg(rotation) <= -DOWN_DEG and tilt_from_upright_deg(rotation) <= UPRIGHT_DEG
+
+
+def convention_warnings(rig: Rig, mcap: bool = False, source: str = "the input's world_from_camera") -> list[str]:
+    """A warning naming the cameras that look up in ``source``'s world, and the convention that explains them
+    if exactly one of :func:`readings` does. ``mcap``: the poses came through the MCAP reader's REP 103 turn."""
     up = {name: looks_up_deg(pose[:3, :3]) for name, pose in rig.world_from_camera.items()}
-    return {name: deg for name, deg in up.items() if deg >= LOOKS_UP_DEG}
-
-
-def _named(looking_up: dict[str, float]) -> str:
-    """"'cam0' looks 52°" or "'cam0' looks 52°, 'cam2' 47°"."""
-    said = [f"'{name}' {deg:.0f}°" for name, deg in looking_up.items()]
-    return said[0].replace("' ", "' looks ", 1) + "".join(f", {s}" for s in said[1:])
-
-
-def convention_warnings(rig: Rig, mcap: bool = False) -> list[str]:
-    """A warning when the initial poses look written in another convention: the likeliest one, named."""
-    rotations = [pose[:3, :3] for pose in rig.world_from_camera.values()]
-    if len(rotations) < 2:
-        return []
-    looking_up = _looking_up(rig)
-    tilts = [tilt_from_upright_deg(r) for r in rotations]
-    sideways = min(tilts) >= SIDEWAYS_DEG
-    downs_apart = _apart_deg([r[:, 1] for r in rotations]) >= DOWNS_APART_DEG
-    if not (looking_up or sideways):
-        return []
-    fits = {}
-    for mistake, (left, right) in readings(mcap).items():
-        turned = [left @ r @ right for r in rotations]
-        turned_tilts = [tilt_from_upright_deg(r) for r in turned]
-        if max(looks_up_deg(r) for r in turned) > LEVEL_DEG or np.mean(tilts) - np.mean(turned_tilts) < MARGIN_DEG:
-            continue
-        if looking_up or (max(turned_tilts) <= UPRIGHT_DEG and _facing_apart_deg(turned) >= SPREAD_DEG and downs_apart):
-            fits[mistake] = float(np.mean(turned_tilts))
-    if not fits:
-        return []
-    mistake = min(fits, key=fits.get)
-    evidence = (f"{_named(looking_up)} above the horizon, where it sees little floor or none" if looking_up else
-                f"every camera hangs {min(tilts):.0f}° or more from upright (on its side, upside down or looking straight down)")
-    return [
-        f"in the input's world_from_camera {evidence}; every camera would look down and stand {fits[mistake]:.0f}° from "
-        f"upright on average, against {np.mean(tilts):.0f}°, if {mistake}. rigcal's world is +Y up with OpenCV camera "
-        "axes (x right, y down, z forward): if the input follows that other convention, convert its poses to rigcal's first"
-    ]
-
-
-def _apart_deg(vectors: list[np.ndarray]) -> float:
-    """The largest angle between two of the vectors, degrees."""
-    return max(poses.angle_between_deg(a, b) for i, a in enumerate(vectors) for b in vectors[i + 1 :])
-
-
-def _facing_apart_deg(rotations: list[np.ndarray]) -> float:
-    """The largest angle between two cameras' horizontal viewing directions, degrees."""
-    return _apart_deg([np.array([r[0, 2], 0.0, r[2, 2]]) for r in rotations])
-
-
-def world_hint(rig: Rig) -> str | None:
-    """For a run that found no floor: the cameras that look up in the input's world, if any."""
-    looking_up = _looking_up(rig)
+    looking_up = {name: deg for name, deg in up.items() if deg >= LOOKS_UP_DEG}
     if not looking_up:
-        return None
-    return (
-        f"in the input's world_from_camera {_named(looking_up)} above the horizon: is that world rigcal's (+Y up, "
-        "gravity-aligned)? One that is a camera's own frame (y down) or Z-up must be turned to it first"
-    )
+        return []
+    names = ", ".join(f"'{name}'" for name in looking_up)
+    degrees = ", ".join(f"{deg:.0f}°" for deg in looking_up.values())
+    which = f"camera {names} looks" if len(looking_up) == 1 else f"cameras {names} look"
+    fact = (f"in {source} {which} {degrees} above the horizon, where little floor or none is in view, and a rig is "
+            "levelled on the floor it looks down at")
+    rotations = [pose[:3, :3] for pose in rig.world_from_camera.values()]
+    candidates = readings(mcap)
+    explained = [m for m, (left, right) in candidates.items() if all(_plausible(left @ r @ right) for r in rotations)]
+    if explained and all(m == explained[0] or _twins(candidates[m], candidates[explained[0]]) for m in explained):
+        named = " — or, which the poses cannot tell from it, if ".join(explained)
+        return [f"{fact}. Every camera would look down into the room, upright, if {named}. Convert the poses to "
+                "rigcal's (+Y up, OpenCV camera axes) first"]
+    if mcap:
+        ask = ("Is the recording's world frame (--world-frame) gravity-aligned and Z-up, as REP 103 has it, and each "
+               "depth image's frame_id its camera's optical frame (x right, y down, z forward)?")
+    else:
+        ask = ("Is that world rigcal's (+Y up, gravity-aligned) with OpenCV camera axes (x right, y down, z forward)? "
+               f"A Z-up world ({_TO_RIGCAL}), a camera's own frame taken for the world, and camera body or OpenGL "
+               "axes all look like this.")
+    return [f"{fact}. {ask} If the poses follow another convention, convert them to rigcal's first"]
+
+
+def pose_source(dataset: Dataset, init=None) -> dict:
+    """Where the initial poses came from, as :func:`convention_warnings` takes it: an initial calibration
+    (``--init``, rigcal's own axes), an MCAP recording's TF (turned from REP 103 by the reader) or a file."""
+    if init is not None:
+        return {"mcap": False, "source": f"the initial calibration {init.source or ''}".rstrip()}
+    if "mcap" in dataset.meta:
+        return {"mcap": True, "source": "the poses the recording's transforms give"}
+    return {"mcap": False, "source": "the input's world_from_camera"}

@@ -527,27 +527,25 @@ def test_a_hole_one_pixel_deep_makes_no_flying_pixels_around_it():
 
 def test_a_camera_with_scattered_holes_is_levelled_on_one_sided_normals():
     """30 % random single-pixel holes (stereo depth thresholded on its confidence) left 96 % of the points without
-    both grid neighbours, so without a normal, and no camera a floor (exit 3). Past half, a camera's normals are taken
-    one-sided, and it is levelled about as well as without the holes."""
+    both grid neighbours, so without a normal, and no camera a floor (exit 3). Past three quarters, a camera's
+    normals are taken one-sided, and it is levelled about as well as without the holes; a camera without such holes
+    keeps central normals."""
     import dataclasses
-
-    from rigcal_ground.points import camera_points
-    from rigcal_ground.stage import ONE_SIDED_ABOVE
 
     s = scene()
     rng = np.random.default_rng(0)
     holed = {n: dataclasses.replace(o, depth=np.where(rng.random(o.depth.shape) < 0.3, np.nan, o.depth).astype(np.float32))
              for n, o in s.observations.items()}
+    holed["cam2"] = s.observations["cam2"]  # one camera without holes
     ctx, report = run(s.initial, holed)
     assert report.failed == [] and len(report.cameras) == len(s.initial.names)
-    clean, _ = run(s.initial, s.observations)
+    assert {n: c["normals"] for n, c in report.cameras.items()} == {"cam0": "one-sided", "cam1": "one-sided", "cam2": "central", "cam3": "one-sided"}
+    clean, clean_report = run(s.initial, s.observations)
+    assert {c["normals"] for c in clean_report.cameras.values()} == {"central"}
     for name in s.initial.names:
         holed_tilt = poses.tilt_deg(ctx.rig.world_from_camera[name], s.truth.world_from_camera[name])
         clean_tilt = poses.tilt_deg(clean.rig.world_from_camera[name], s.truth.world_from_camera[name])
         assert holed_tilt < clean_tilt + 0.05, (name, holed_tilt, clean_tilt)
-    cloud = camera_points(StageContext(Dataset(s.initial, holed, Path("synthetic"))), GroundConfig().unproject)["cam0"]
-    strict = grid_normals(cloud.points, s.initial.sensors["cam0"].intrinsics, GroundConfig().unproject.stride, 3)
-    assert np.isnan(strict[:, 0]).mean() > ONE_SIDED_ABOVE
 
 
 def test_one_sided_normals_are_the_central_ones_where_both_neighbours_are_there():

@@ -11,7 +11,7 @@ import pytest
 from rigcal import poses
 from rigcal.rig import Dataset, Rig
 from rigcal.synth.cameras import Mount, corridor_mounts, room_mounts
-from rigcal.upright import BODY, BODY_FROM_OPTICAL, Y_UP, Z_UP, convention_warnings, looks_up_deg, world_hint
+from rigcal.upright import BODY, BODY_FROM_OPTICAL, Y_UP, Z_UP, convention_warnings, looks_up_deg, tilt_from_upright_deg
 
 ROS = poses.RIGCAL_FROM_ROS[:3, :3]
 
@@ -42,20 +42,32 @@ def _heading(deg: float) -> np.ndarray:
     return np.array([np.sin(np.radians(deg)), 0.0, np.cos(np.radians(deg))])
 
 
-@pytest.mark.parametrize("kind", ["room", "corridor"])
+GL = np.diag([1.0, -1.0, -1.0])  # OpenGL / Blender camera axes (x right, y up, z back) against OpenCV's
+
+
+def _mistaken(kind: str, truth: list[np.ndarray]) -> list[np.ndarray]:
+    """The poses a file would hold had its writer made mistake ``kind``."""
+    if kind in ("z_up", "body", "both"):
+        return _as_if(kind, truth)
+    if kind == "opengl":
+        return _turned(truth, np.eye(3), GL)
+    if kind == "y_down":  # a world whose y points down (a marker's frame on a wall, say)
+        return _turned(truth, GL)
+    return [poses.invert(truth[0]) @ p for p in truth]  # "reference": the reference camera's frame as the world
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_synthetic_rigs_look_down_and_each_mistake_is_named(kind, seed):
-    truth = _mounted(seed, kind)
-    assert max(looks_up_deg(p[:3, :3]) for p in truth) < -20 and convention_warnings(_rig(truth)) == []
-    for mistake, says, not_says in (("z_up", Z_UP, "body frame"), ("body", BODY, "Z-up"), ("both", Z_UP, None)):
-        if mistake == "both" and kind == "corridor":
-            # Read as given, the corridor's cameras then all look 12-16° down, every other one upside down: a rig
-            # that could hang so. Missed.
-            assert convention_warnings(_rig(_as_if(mistake, truth))) == []
-            continue
-        (warning,) = convention_warnings(_rig(_as_if(mistake, truth)))
-        assert says in warning and ("above the horizon, where it sees little floor" in warning or "from upright" in warning), warning
-        assert not_says not in warning if not_says else "body frame" in warning
+def test_the_synthetic_rigs_look_down_and_the_clear_mistakes_are_named(seed):
+    room, corridor = _mounted(seed, "room"), _mounted(seed, "corridor")
+    for truth in (room, corridor):
+        assert max(looks_up_deg(p[:3, :3]) for p in truth) < -20 and convention_warnings(_rig(truth)) == []
+    (warning,) = convention_warnings(_rig(_as_if("z_up", room)))
+    assert "'cam" in warning and "above the horizon" in warning and f"if {Z_UP}" in warning and "body frame" not in warning
+    for truth in (room, corridor):
+        (warning,) = convention_warnings(_rig(_as_if("body", truth)))
+        assert f"if {BODY}" in warning and "Z-up" not in warning
+    # The corridor's cameras face across it: in a Z-up file they look down, rolled on their side. Missed (said).
+    assert convention_warnings(_rig(_as_if("z_up", corridor))) == []
 
 
 def test_an_mcap_world_that_was_y_up_is_named():
@@ -63,39 +75,60 @@ def test_an_mcap_world_that_was_y_up_is_named():
     frame, say) is then turned once too often."""
     read = [poses.RIGCAL_FROM_ROS @ p for p in _mounted(0, "room")]
     (warning,) = convention_warnings(_rig(read), mcap=True)
-    assert Y_UP in warning and Z_UP not in warning
+    assert f"if {Y_UP}" in warning and "Z-up (ROS" not in warning
 
 
-def test_rigs_that_really_hang_oddly_are_not_warned_about():
-    """Portrait, upside-down and straight-down cameras, alone, on one bar facing one way, or in a ring: a rig
-    calibrated on its floor looks down at it, and only a camera looking up is evidence."""
-    rng = np.random.default_rng(3)
+@pytest.mark.parametrize("mistake", ["z_up", "body", "both", "opengl", "y_down", "reference"])
+def test_a_named_convention_is_the_right_one(mistake):
+    """Where a convention is named, undoing it gives back the true cameras (up to a turn about the vertical, which
+    a world may have): naming a wrong one sent a user to make the poses worse (OpenGL axes named body frames)."""
+    from rigcal.upright import readings
+
+    rng = np.random.default_rng(5)
+    named = 0
     for _ in range(300):
         n = int(rng.integers(2, 7))
-        roll = rng.choice([0.0, 90.0, -90.0, 180.0]) + rng.uniform(-3, 3, n)
         one_way = rng.random() < 0.5
-        headings = rng.uniform(0, 360) + (rng.uniform(-15, 15, n) if one_way else rng.uniform(0, 360, n))
-        pitch = rng.uniform(-15, 90, n)  # up to 15° above the horizon (a level camera still sees the floor)
-        rig = [Mount(rng.normal(0, 2, 3), _heading(h), p, r).world_from_camera() for h, p, r in zip(headings, pitch, roll)]
-        assert convention_warnings(_rig(rig)) == [] and world_hint(_rig(rig)) is None
+        headings = rng.uniform(0, 360) + (rng.uniform(-20, 20, n) if one_way else rng.uniform(0, 360, n))
+        truth = [Mount(rng.normal(0, 2, 3) + [0, 2, 0], _heading(h), rng.uniform(15, 50), rng.uniform(-5, 5)).world_from_camera()
+                 for h in headings]
+        for warning in convention_warnings(_rig(_mistaken(mistake, truth))):
+            assert "above the horizon" in warning
+            for text, (left, right) in readings(False).items():
+                if f"if {text}." in warning:
+                    named += 1
+                    for file_pose, true_pose in zip(_mistaken(mistake, truth), truth):
+                        fixed = left @ file_pose[:3, :3] @ right
+                        assert abs(looks_up_deg(fixed) - looks_up_deg(true_pose[:3, :3])) < 1e-6
+                        assert abs(tilt_from_upright_deg(fixed) - tilt_from_upright_deg(true_pose[:3, :3])) < 1e-6
+    assert named > 0 if mistake in ("z_up", "body") else True
 
 
-def test_a_z_up_rig_with_an_overhead_camera_is_still_named():
+def test_cameras_looking_up_are_told_even_where_no_convention_explains_them():
+    from rigcal.upright import OPENGL, Y_DOWN
+
     ring = _mounted(0, "room")
-    for pitch in (55.0, 62.0, 70.0, 89.0):
+    for pitch in (55.0, 70.0, 89.0):  # a Z-up ring with an overhead camera: steeper than 60°, no reading explains it
         overhead = Mount(np.array([0.0, 2.7, 0.0]), _heading(0.0), pitch).world_from_camera()
         (warning,) = convention_warnings(_rig(_as_if("z_up", ring + [overhead])))
-        assert Z_UP in warning
+        assert "above the horizon" in warning and (f"if {Z_UP}" in warning) is (pitch < 60), (pitch, warning)
+        if pitch > 60:
+            assert "Is that world rigcal's" in warning and "camera body or OpenGL axes" in warning
+            (warning,) = convention_warnings(_rig(_as_if("z_up", ring + [overhead])), mcap=True)
+            assert "--world-frame" in warning and "frame_id" in warning
+    # OpenGL camera axes and a y-down world turn every camera alike (a half turn of both): both are named.
+    (warning,) = convention_warnings(_rig(_mistaken("opengl", ring)))
+    assert f"if {OPENGL}" in warning and Y_DOWN in warning and "cannot tell" in warning and "body frame" not in warning
 
 
-def test_a_z_up_rig_facing_one_way_is_named_only_where_its_cameras_look_up():
-    """The blind spot the module states: two cameras on a bar facing one way. Facing rigcal −z (ROS +y) they look
-    up in the file's axes and are named; facing elsewhere they look down or level there, rolled, as cameras that
-    really hang so would: not named."""
-    for heading, named in ((180.0, True), (0.0, False), (90.0, False), (270.0, False)):
-        rig = [Mount(np.array([x, 2.0, 0.0]), _heading(heading + d), 30.0).world_from_camera() for x, d in ((-1, -5), (1, 5))]
-        warned = convention_warnings(_rig(_as_if("z_up", rig)))
-        assert bool(warned) is named, (heading, warned)
+def test_poses_from_an_initial_calibration_are_read_as_a_file_not_as_a_recording():
+    from rigcal.io.calibration import Calibration
+    from rigcal.upright import pose_source
+
+    recording = Dataset(_rig(_mounted(0, "room")), {}, Path("r.mcap"), meta={"mcap": {}})
+    assert pose_source(recording)["mcap"] is True
+    init = Calibration(world_from_sensor={}, reference="cam0", source=Path("zup.json"))
+    assert pose_source(recording, init) == {"mcap": False, "source": "the initial calibration zup.json"}
 
 
 def _scene_as(rig_of, width: int, height: int):
@@ -134,8 +167,8 @@ def test_a_run_that_finds_no_floor_says_why_it_may_be(world):
     with pytest.raises(CalibrationError, match="no camera sees a usable floor") as failed:
         rigcal.refine(Dataset(turned, scene.observations, Path("s.h5")), stage="ground")
     said = str(failed.value)
-    assert "Perhaps because in the input's world_from_camera 'cam" in said and "above the horizon" in said, said
-    assert (Z_UP in said) is (world == "z_up") and ("a camera's own frame (y down)" in said) is (world != "z_up")
+    assert "Perhaps why: in the input's world_from_camera camera" in said and "above the horizon" in said, said
+    assert (Z_UP in said) is (world == "z_up") and ("a camera's own frame taken for the world" in said) is (world != "z_up")
 
 
 def test_inspect_says_it_too(tmp_path, capsys):
@@ -147,4 +180,4 @@ def test_inspect_says_it_too(tmp_path, capsys):
     for name, rig in (("plain.h5", scene.initial), ("zup.h5", z_up)):
         assert main(["inspect", str(write_depth_file(tmp_path / name, rig, scene.observations))]) == 0
         said = capsys.readouterr().out.replace("\n", " ")
-        assert ("if the world were Z-up" in said) is (name == "zup.h5"), said
+        assert ("if the world is Z-up" in said) is (name == "zup.h5"), said

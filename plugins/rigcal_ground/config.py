@@ -34,6 +34,16 @@ class PlaneSearchConfig(_Strict):
     normal_step: int = Field(
         3, ge=1, description="local normals are taken from the neighbours this many grid cells away along u and v"
     )
+    one_sided_above: float = Field(
+        0.75,
+        ge=0,
+        le=1,
+        description="where scattered depth holes leave more than this share of a camera's points without both "
+        "neighbours (so without a central-difference normal), its normals are taken one-sided: the difference to the "
+        "one neighbour there (640×360 with 30 % random holes: 96 % without, and no floor; one-sided 0.111° / 23.7 mm "
+        "against 0.101° / 21.2 mm without holes). Not always: one-sided everywhere moved the corridor 0.185° -> 0.208°. "
+        "The bench's scenes leave 3-35 % without, real NYU frames 30 %",
+    )
     search_up_deg: float = Field(
         45.0,
         gt=0,

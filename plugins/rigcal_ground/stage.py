@@ -24,12 +24,6 @@ from .plane import Plane, PlaneFit, PlanePoints, find_planes
 from .points import camera_points, camera_seed, subsample
 
 FLOOR_CACHE_KEY = "floor"  # {name: Plane}: the floor in the camera frame, normal toward the camera
-# Central differences need both neighbours along u and v; where scattered holes (stereo depth thresholded on its
-# confidence) leave more than this share of a camera's points without, its normals are taken one-sided instead.
-# 640×360, 30 % random holes: 96 % without a normal and no floor for any camera (exit 3); one-sided 0.111° /
-# 23.7 mm, against 0.101° / 21.2 mm with no holes. Not the default: everywhere, one-sided normals moved the
-# bench's corridor from 0.185° / 43.3 mm to 0.208° / 48.1 mm. The bench scenes leave 3-18 % without, NYU 30 %.
-ONE_SIDED_ABOVE = 0.5
 
 
 class GroundStage:
@@ -48,7 +42,8 @@ class GroundStage:
         clouds = camera_points(ctx, config.unproject)
 
         ctx.progress("ground: finding planes")
-        planes = {name: self._planes(ctx, name, clouds.get(name), config) for name in ctx.rig.names}
+        found = {name: self._planes(ctx, name, clouds.get(name), config) for name in ctx.rig.names}
+        planes = {name: fits for name, (fits, _) in found.items()}
 
         # Floor candidates are judged in the initial world frame (horizontal, lowest, agreed).
         candidates = {
@@ -75,6 +70,7 @@ class GroundStage:
                 "height_above_floor_m": round(floor.fit.plane.offset, 6),
                 "floor": _fit_json(floor.fit, floor),
                 "candidates": len(candidates[name]),
+                "normals": found[name][1],
             }
         ctx.cache[FLOOR_CACHE_KEY] = floors
 
@@ -83,19 +79,21 @@ class GroundStage:
         return report
 
     @staticmethod
-    def _planes(ctx: StageContext, name: str, cloud: CameraPoints | None, config: GroundConfig) -> list[PlaneFit]:
-        """The planes one camera sees that face about the initial up, largest first."""
+    def _planes(ctx: StageContext, name: str, cloud: CameraPoints | None, config: GroundConfig) -> tuple[list[PlaneFit], str]:
+        """The planes one camera sees that face about the initial up, largest first; and how its normals were
+        taken ("central", or "one-sided" where holes left too few points both neighbours)."""
         if cloud is None or len(cloud) < 3:
-            return []
+            return [], "central"
         seed = camera_seed(config.seed, name)
         rng = np.random.default_rng(seed)
         intrinsics = ctx.rig.sensors[name].intrinsics
-        normals = grid_normals(cloud.points, intrinsics, config.unproject.stride, config.planes.normal_step)
-        if np.isnan(normals[:, 0]).mean() > ONE_SIDED_ABOVE:  # scattered holes: most points lack a neighbour
+        normals, kind = grid_normals(cloud.points, intrinsics, config.unproject.stride, config.planes.normal_step), "central"
+        if np.isnan(normals[:, 0]).mean() > config.planes.one_sided_above:  # scattered holes: most points lack a neighbour
             normals = grid_normals(cloud.points, intrinsics, config.unproject.stride, config.planes.normal_step, one_sided=True)
+            kind = "one-sided"
         fitted = subsample(PlanePoints(cloud.points, cloud.sigma, normals), config.planes.fit_points, rng)
         up = poses.up_in_camera(ctx.rig.world_from_camera[name])
-        return find_planes(fitted, up, config.planes, rng, seed)
+        return find_planes(fitted, up, config.planes, rng, seed), kind
 
     @staticmethod
     def _report_failures(
