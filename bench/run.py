@@ -527,7 +527,6 @@ def render_targets(cases: list[Case]) -> list[str]:
     for scene in ("furnished", "bare", "corridor"):
         one = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
         three = _find(cases, scene=scene, noise="realistic", init_rotation=3.0, method="point_to_plane", seed=1)
-        gicp = _find(cases, scene=scene, noise="realistic", method="gicp", seed=1)
         if one:
             r = one.results["rigcal"]
             add(f"{scene}, realistic: 0.05° / 6 mm relative, 0.05° gravity, 3 mm height",
@@ -769,7 +768,7 @@ def _reran_text(reran: list[str], reran_at: dict[str, str]) -> str:
 
 def _head_commit() -> str:
     """The commit of the code being measured, ``-dirty`` if the tree has changes (empty outside a git checkout)."""
-    out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=HERE, capture_output=True, text=True)
+    out = subprocess.run(["git", "describe", "--always", "--dirty", "--exclude=*"], cwd=HERE, capture_output=True, text=True)
     return out.stdout.strip() if out.returncode == 0 else ""
 
 

@@ -14,11 +14,12 @@ is levelled on its floor looks down at it, so the warning names those
 cameras and asks whether the world is rigcal's. Guessing which convention
 the file follows instead went wrong too often to be worth it (an earlier
 version named camera body frames for OpenGL axes, whose "fix" left the
-cameras 120° off). A convention is named only when exactly one of the common
-mistakes (:func:`readings`) has every camera look down into the room,
-``DOWN_DEG`` to 90° below the horizon, and stand within ``UPRIGHT_DEG`` of
-upright; the true reading of a rig with a camera steeper than that fails the
-test, so such a rig gets the fact alone, or (rarely) a wrong name.
+cameras 120° off). A convention is named only when it alone among the common
+mistakes (:func:`readings`), or with the twin the poses cannot tell from it
+(:func:`_twins`), has every camera look down into the room, ``DOWN_DEG`` to
+90° below the horizon, and stand within ``UPRIGHT_DEG`` of upright. The true
+reading of a rig with a camera steeper than that fails the test, so such a
+rig gets the fact alone, or (rarely) a wrong name.
 
 What it cannot see: a file in another convention in which no camera looks
 up, such as a Z-up file whose cameras all face the way that becomes rigcal's
@@ -53,8 +54,8 @@ _FLIP = np.diag([1.0, -1.0, -1.0])  # a half turn about x: y and z reversed
 
 def readings(mcap: bool) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The common mistakes, alone and a world one with a camera one: ``(left, right)`` such that the true rotation
-    is ``left · R · right``. More readings make a wrong name less likely: one is named only if it alone explains
-    the cameras.
+    is ``left · R · right``. More readings make a wrong name less likely: one is named only if it alone (with its
+    twin) explains the cameras.
 
     An HDF5 file's (or an initial calibration's) world may be Z-up; an MCAP recording's world is turned from
     REP 103 by the reader already, so the world mistake left in it is a frame that was Y-up before that turn.

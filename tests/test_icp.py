@@ -700,23 +700,31 @@ def test_plane_to_plane_gicp_recovers_a_motion_and_minimises_what_open3d_minimis
 
 
 
+def _wall_off(shift: float = 0.02):
+    """The box room seen by a moved source whose −z wall is ``shift`` off along its normal (a depth error):
+    (target level, source points, source normals, wall mask, camera, centre, true motion)."""
+    pts, nrm, camera = _box_room()
+    center = pts.mean(axis=0)
+    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
+    moved = poses.transform_points(poses.invert(truth), pts)
+    normals = nrm @ truth[:3, :3]
+    wall = (np.abs(nrm[:, 2]) > 0.9) & (pts[:, 2] < -2.4)
+    moved[wall] += shift * normals[wall]
+    return Level(_cloud(pts, nrm, camera)), moved, normals, wall, camera, center, truth
+
+
 @pytest.mark.parametrize("discount", ["noise", "weight"])
 def test_plane_to_plane_gicp_weighs_each_point_by_its_noise_and_its_voxels(discount):
     """A wall 2 cm off (a depth error) is the only thing besides a small box that pins z. Told it is noisy
     (σ 0.3 m), or that its points stand for no voxels, GICP must follow the box: with discs of one
     thickness for every point and no weights, the wall pulls the pair 18 mm along z."""
-    pts, nrm, camera = _box_room()
-    center = pts.mean(axis=0)
-    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
-    moved = poses.transform_points(poses.invert(truth), pts)
-    wall = (np.abs(nrm[:, 2]) > 0.9) & (pts[:, 2] < -2.4)
-    moved[wall] += 0.02 * (nrm @ truth[:3, :3])[wall]
-    source = _cloud(moved, nrm @ truth[:3, :3], camera)
+    target, moved, normals, wall, camera, center, truth = _wall_off()
+    source = _cloud(moved, normals, camera)
     if discount == "noise":
         source.sigma[wall] = 0.3
     else:
         source.weight[wall] = 0.0
-    transform, _, converged = plane_to_plane(Level(source), Level(_cloud(pts, nrm, camera)), np.eye(4), center, 0.1, FineConfig())
+    transform, _, converged = plane_to_plane(Level(source), target, np.eye(4), center, 0.1, FineConfig())
     err = log_about(transform @ poses.invert(truth), center)
     assert converged and wall.sum() > 10 * 80  # the box face towards +z: 80 points
     # Measured 7e-5° / 0.05 mm (noise) and exact (weight); undiscounted, 0.010° / 18.4 mm.
@@ -726,14 +734,7 @@ def test_plane_to_plane_gicp_weighs_each_point_by_its_noise_and_its_voxels(disco
 def test_a_source_point_of_weight_two_counts_as_two_points():
     """The weight multiplies a match's cost once (not squared): the shifted wall's points at weight 2 move the pair
     exactly as the same points given twice at weight 1."""
-    pts, nrm, camera = _box_room()
-    center = pts.mean(axis=0)
-    truth = exp_about(np.r_[np.radians([0.1, 0.8, -0.1]), 0.03, -0.004, 0.02], center)
-    moved = poses.transform_points(poses.invert(truth), pts)
-    normals = nrm @ truth[:3, :3]
-    wall = (np.abs(nrm[:, 2]) > 0.9) & (pts[:, 2] < -2.4)
-    moved[wall] += 0.02 * normals[wall]
-    target = Level(_cloud(pts, nrm, camera))
+    target, moved, normals, wall, camera, center, truth = _wall_off()
     weighted = _cloud(moved, normals, camera)
     weighted.weight[wall] = 2.0
     twice = _cloud(np.vstack([moved, moved[wall]]), np.vstack([normals, normals[wall]]), camera)
