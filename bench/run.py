@@ -476,10 +476,14 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
              "the cameras were levelled on, so they cannot see it. The levelling errors every camera (the reference too) had:", "",
              "| noise | cameras | tilt rms per axis | height rms |", "|---|---|---|---|"]
     for noise in dict.fromkeys(c.noise for c in synthetic):
-        # (the figures are of the final calibration: a scene refined again with GICP or the accuracy stated differs a
-        # little, and would count the same scene twice; only the default settings' rows count)
-        runs = [c.results["rigcal"]["levelling"] for c in synthetic
-                if c.noise == noise and c.method == "point_to_plane" and not c.stated and "levelling" in c.results["rigcal"]]
+        # (the figures are of the final calibration, and a scene refined again, from another initial error, with GICP
+        # or with the accuracy stated, differs from its first run by a little: each scene counts once, its first
+        # default-settings row)
+        first: dict[tuple, dict] = {}
+        for c in synthetic:
+            if c.noise == noise and c.method == "point_to_plane" and not c.stated and "levelling" in c.results["rigcal"]:
+                first.setdefault((c.scene, c.seed, c.cameras, c.width, c.height, c.frames), c.results["rigcal"]["levelling"])
+        runs = list(first.values())
         tilt = np.array([v for r in runs for v in r["tilt_deg"]])
         height = np.array([v for r in runs for v in r["height_mm"]])
         if len(tilt):  # a tilt's two axes share its square
@@ -763,7 +767,7 @@ def _reran_text(reran: list[str], reran_at: dict[str, str]) -> str:
     by_commit: dict[str, list[str]] = {}
     for name in reran:
         by_commit.setdefault(reran_at.get(name, ""), []).append(f"*{name}*")
-    return ". ".join((f"at `{commit}`: " if commit else "") + ", ".join(names) for commit, names in by_commit.items())
+    return "; ".join(", ".join(names) + (f" (at `{commit}`)" if commit else "") for commit, names in by_commit.items())
 
 
 def _head_commit() -> str:

@@ -426,9 +426,9 @@ def inspect(
             continue  # inspect pools a few frames on purpose; the recording's health was told above
         out.print(f"[yellow]warning[/yellow]: {message}")
     if all(dataset.has_initial_pose.get(n) for n in dataset.rig.names):
-        from .upright import convention_warnings, pose_source
+        from .upright import initial_pose_warnings
 
-        for message in convention_warnings(dataset.rig, **pose_source(dataset)):
+        for message in initial_pose_warnings(dataset, dataset.rig.world_from_camera):
             out.print(f"[yellow]warning[/yellow]: {message}")
 
 
@@ -594,7 +594,8 @@ def main(argv: list[str] | None = None) -> int:
         # Without standalone mode click returns typer.Exit's code instead of raising it.
         code = app(args=argv, prog_name="rigcal", standalone_mode=False)
     except (InputError, CalibrationError) as exc:
-        console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        said = " ".join([str(exc), *getattr(exc, "__notes__", [])])
+        console.print(f"[red]error:[/red] {said}", highlight=False, soft_wrap=True)
         return exc.exit_code
     except typer.Exit as exc:
         return exc.exit_code

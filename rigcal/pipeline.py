@@ -28,7 +28,7 @@ from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, rig
 from .rig import Dataset, Rig, check_dataset
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain, stage_defects
 from .unproject import UnprojectConfig, unproject
-from .upright import convention_warnings, pose_source
+from .upright import initial_pose_warnings
 
 BAND_Y = (-0.05, 0.30)  # the near-floor band for figures and exports, metres above the floor
 
@@ -196,7 +196,7 @@ def refine(
     configs = stage_configs(chain, stages, config or {}, config_source)
 
     ctx = StageContext(dataset, start, progress)
-    conventions = convention_warnings(start, **pose_source(dataset, init))
+    conventions = initial_pose_warnings(dataset, start.world_from_camera, init)
     for message in dataset.warnings + conventions:
         ctx.warn("input", message)
     # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
@@ -210,8 +210,8 @@ def refine(
         try:
             report = stages[name]().run(ctx, configs[name])
         except CalibrationError as exc:  # the run ends here, and its warnings with it: the likeliest cause goes along
-            if conventions:
-                exc.args = (f"{str(exc).rstrip('.')}. Perhaps why: {conventions[0]}", *exc.args[1:])
+            for message in conventions:  # a note, not the message: a stage's error class may build its own text
+                exc.add_note(f"Perhaps why: {message}")
             raise
         report.seconds = time.perf_counter() - began
         report.config = configs[name].model_dump(mode="json")

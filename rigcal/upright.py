@@ -30,12 +30,12 @@ from __future__ import annotations
 import numpy as np
 
 from . import poses
-from .rig import Dataset, Rig
+from .rig import Dataset
 
 LOOKS_UP_DEG = 20.0  # a camera looking this far above the horizon sees little floor or none
 
 FILE_CAUSES = (
-    "a Z-up (ROS) world (rigcal's is x = x_ros, y = z_ros, z = −y_ros of it), a board on the floor taken for the "
+    "a Z-up (ROS) world (rigcal's is x = x_ros, y = z_ros, z = -y_ros of it), a board on the floor taken for the "
     "world (z down), a camera's own frame taken for it (y down), poses inverted (camera_from_world), or camera axes "
     "other than OpenCV's (a body frame x forward, z up; OpenGL's y up, z back)"
 )
@@ -51,12 +51,13 @@ def looks_up_deg(rotation: np.ndarray) -> float:
     return float(np.degrees(np.arcsin(np.clip(rotation[:, 2] @ poses.UP, -1.0, 1.0))))
 
 
-def convention_warnings(rig: Rig, mcap: bool = False, source: str = "the input's world_from_camera") -> list[str]:
+def convention_warnings(world_from_camera: dict[str, np.ndarray], mcap: bool = False,
+                        source: str = "the input's world_from_camera") -> list[str]:
     """A warning naming the cameras that look up in ``source``'s world, with the usual causes.
 
     ``mcap``: the poses came from a recording's transforms, which the reader turned from REP 103 (Z-up).
     """
-    up = {name: looks_up_deg(pose[:3, :3]) for name, pose in rig.world_from_camera.items()}
+    up = {name: looks_up_deg(pose[:3, :3]) for name, pose in world_from_camera.items()}
     looking_up = {name: deg for name, deg in up.items() if deg >= LOOKS_UP_DEG}
     if not looking_up:
         return []
@@ -72,11 +73,15 @@ def convention_warnings(rig: Rig, mcap: bool = False, source: str = "the input's
             f"forward)? Usual causes: {FILE_CAUSES}. If the poses follow another convention, convert them to rigcal's first"]
 
 
-def pose_source(dataset: Dataset, init=None) -> dict:
-    """Where the initial poses came from, as :func:`convention_warnings` takes it: an initial calibration
-    (``--init``, rigcal's own axes), an MCAP recording's TF (turned from REP 103 by the reader) or a file."""
-    if init is not None:
-        return {"mcap": False, "source": f"the initial calibration {init.source or ''}".rstrip()}
-    if "mcap" in dataset.meta:
-        return {"mcap": True, "source": "the poses the recording's transforms give"}
-    return {"mcap": False, "source": "the input's world_from_camera"}
+def initial_pose_warnings(dataset: Dataset, world_from_camera: dict[str, np.ndarray], init=None) -> list[str]:
+    """:func:`convention_warnings` for each source the initial poses came from: an initial calibration (``--init``,
+    read as a file: rigcal's own axes), and for the cameras it has no pose for, the input (an MCAP recording's
+    transforms, turned from REP 103 by the reader, or a file's world_from_camera)."""
+    from_init = set(init.world_from_sensor) if init is not None else set()
+    groups = [
+        ({n: p for n, p in world_from_camera.items() if n in from_init}, False,
+         f"the initial calibration {getattr(init, 'source', None) or ''}".rstrip()),
+        ({n: p for n, p in world_from_camera.items() if n not in from_init}, "mcap" in dataset.meta,
+         "the poses the recording's transforms give" if "mcap" in dataset.meta else "the input's world_from_camera"),
+    ]
+    return [w for poses_, mcap, source in groups if poses_ for w in convention_warnings(poses_, mcap, source)]

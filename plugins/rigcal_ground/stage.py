@@ -44,6 +44,7 @@ class GroundStage:
         ctx.progress("ground: finding planes")
         found = {name: self._planes(ctx, name, clouds.get(name), config) for name in ctx.rig.names}
         planes = {name: fits for name, (fits, _) in found.items()}
+        normals = {name: kind for name, (_, kind) in found.items()}
 
         # Floor candidates are judged in the initial world frame (horizontal, lowest, agreed).
         candidates = {
@@ -52,7 +53,7 @@ class GroundStage:
         choice = choose_floor(candidates, config.floor)
 
         report = StageReport(self.name, config=config.model_dump(mode="json"))
-        self._report_failures(ctx, report, choice, candidates)
+        self._report_failures(ctx, report, choice, candidates, normals)
         if not choice.floors:
             raise CalibrationError(
                 "no camera sees a usable floor: " + "; ".join(_failure_reason(n, choice) for n in ctx.rig.names)
@@ -70,7 +71,7 @@ class GroundStage:
                 "height_above_floor_m": round(floor.fit.plane.offset, 6),
                 "floor": _fit_json(floor.fit, floor),
                 "candidates": len(candidates[name]),
-                "normals": found[name][1],
+                "normals": normals[name],
             }
         ctx.cache[FLOOR_CACHE_KEY] = floors
 
@@ -97,7 +98,8 @@ class GroundStage:
 
     @staticmethod
     def _report_failures(
-        ctx: StageContext, report: StageReport, choice: FloorChoice, candidates: dict[str, list[FloorCandidate]]
+        ctx: StageContext, report: StageReport, choice: FloorChoice, candidates: dict[str, list[FloorCandidate]],
+        normals: dict[str, str],
     ) -> None:
         for name in choice.no_floor:
             _leave_unchanged(
@@ -105,6 +107,7 @@ class GroundStage:
                 f"camera '{name}' sees no usable floor (no large, near-horizontal surface below it); "
                 "it was left as it was and is not levelled",
                 candidates=0,
+                normals=normals[name],
             )
         for name, offset in choice.inconsistent.items():
             _leave_unchanged(
@@ -113,6 +116,7 @@ class GroundStage:
                 "cameras agree on (a table top or a step?) and no floor; it was left as it was",
                 offset_from_consensus_m=round(offset, 4),
                 candidates=len(candidates[name]),
+                normals=normals[name],
             )
 
 
