@@ -40,7 +40,7 @@ FILE_CAUSES = (
     "other than OpenCV's (a body frame x forward, z up; OpenGL's y up, z back)"
 )
 RECORDING_CAUSES = (
-    "the world frame (--world-frame) must be gravity-aligned and Z-up, as REP 103 has it (a board's or a camera's "
+    "The world frame (--world-frame) must be gravity-aligned and Z-up, as REP 103 has it (a board's or a camera's "
     "frame is neither), and each depth image's frame_id its camera's optical frame (x right, y down, z forward), not "
     "its body frame"
 )
@@ -67,7 +67,7 @@ def convention_warnings(world_from_camera: dict[str, np.ndarray], mcap: bool = F
     fact = (f"in {source} {which} {degrees} above the horizon, where little floor or none is in view, and a rig is "
             "levelled on the floor it looks down at")
     if mcap:
-        return [f"{fact}. Are the recording's transforms REP 103? {RECORDING_CAUSES[0].upper()}{RECORDING_CAUSES[1:]}; "
+        return [f"{fact}. Are the recording's transforms REP 103? {RECORDING_CAUSES}; "
                 "or give poses in rigcal's axes with --init"]
     return [f"{fact}. Is that world rigcal's (+Y up, gravity-aligned) with OpenCV camera axes (x right, y down, z "
             f"forward)? Usual causes: {FILE_CAUSES}. If the poses follow another convention, convert them to rigcal's first"]
