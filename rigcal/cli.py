@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from . import __version__
-from .errors import CalibrationError, InputError
+from .errors import CalibrationError, InputError, told
 
 app = typer.Typer(
     name="rigcal",
@@ -594,8 +594,7 @@ def main(argv: list[str] | None = None) -> int:
         # Without standalone mode click returns typer.Exit's code instead of raising it.
         code = app(args=argv, prog_name="rigcal", standalone_mode=False)
     except (InputError, CalibrationError) as exc:
-        said = " ".join([str(exc), *getattr(exc, "__notes__", [])])
-        console.print(f"[red]error:[/red] {said}", highlight=False, soft_wrap=True)
+        console.print(f"[red]error:[/red] {told(exc)}", highlight=False, soft_wrap=True)
         return exc.exit_code
     except typer.Exit as exc:
         return exc.exit_code

@@ -53,3 +53,8 @@ class CalibrationError(Exception):
     """The input was valid but no calibration can be made from it."""
 
     exit_code = 3
+
+
+def told(exc: BaseException) -> str:
+    """An error as one line: its message, then the notes added on its way up (``add_note``)."""
+    return " ".join([str(exc), *getattr(exc, "__notes__", [])])

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .errors import CalibrationError, InputError
+from .errors import CalibrationError, InputError, told
 from .evaluate import AXES
 from .io.atomic import write_text
 from .io.calibration import Calibration
@@ -324,7 +324,7 @@ def replay_validate(
             v = validate(dataset, calibration, tol, stage=stage, snapshot=False)  # judged on its change between windows
         except (InputError, CalibrationError) as exc:  # e.g. no camera has depth in it
             errors.append(exc)
-            warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {exc}")
+            warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {told(exc)}")
             continue
         for w in dataset.warnings + v.warnings:
             if w not in warnings:

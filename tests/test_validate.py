@@ -321,6 +321,33 @@ def test_a_replay_window_no_camera_can_calibrate_is_skipped(tmp_path):
                                             for w in replay.warnings)
 
 
+def test_a_skipped_window_keeps_the_notes_of_its_error(tmp_path, monkeypatch):
+    """A window whose refinement fails with a note on its error ("Perhaps why: ..." from the convention check) is
+    skipped with the note in its warning: the warning had only the error's message."""
+    import rigcal.replay as replay_module
+    from rigcal.errors import CalibrationError
+    from rigcal.io.calibration import Calibration
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=4, seed=1))
+    rec = tmp_path / "r.mcap"
+    write_scene_mcap(scene, rec)
+    real, calls = replay_module.validate, []
+
+    def first_fails(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            exc = CalibrationError("no camera sees a usable floor")
+            exc.add_note("Perhaps why: camera(s) cam1 look 80° up")
+            raise exc
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(replay_module, "validate", first_fails)
+    replay = replay_module.replay_validate(rec, Calibration(scene.truth.reference, dict(scene.truth.world_from_camera)), windows=2)
+    skipped = [w for w in replay.warnings if "cannot be checked and is skipped" in w]
+    assert len(replay.windows) == 1 and len(skipped) == 1
+    assert skipped[0].endswith("no camera sees a usable floor Perhaps why: camera(s) cam1 look 80° up")
+
+
 def test_a_window_length_that_makes_too_many_windows_is_refused(tmp_path):
     from rigcal.errors import InputError
     from rigcal.io.calibration import Calibration
