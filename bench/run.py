@@ -222,6 +222,11 @@ def run_case(case: Case, workdir: Path, realdata: Path | None) -> None:
         run = measured(base + ["-o", str(workdir / "from_truth"), "--init", str(files["truth"])])
         if run["returncode"] == 0:
             case.results["from_truth"] = errors_of(workdir / "from_truth" / "calibration.json", files["truth"], files["depth"])
+    if case.real is None and (case.from_truth or case.init_rotation > 1.0):
+        # The basin alone: started at the truth, the initial calibration still sets the prior (--start-from).
+        run = measured(base + ["-o", str(workdir / "from_truth_held"), "--start-from", str(files["truth"])])
+        if run["returncode"] == 0:
+            case.results["from_truth_held"] = errors_of(workdir / "from_truth_held" / "calibration.json", files["truth"], files["depth"])
     if case.real:
         # How level are the data set's own poses? The ground stage started at them says.
         run = measured(RIGCAL + ["refine", str(files["depth"]), "--stage", "ground", "--init", str(files["truth"]), "-q", "-o", str(workdir / "truth_floor")])
@@ -379,7 +384,10 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
         "process, *speed ratio (compute)* of the compute times.",
         "Errors are the worst camera: rotation and translation relative to the reference camera, gravity (tilt of the",
         "camera's up vector) and height against the truth. *From truth* is rigcal started at the true poses (the floor",
-        "of what the data allows); the *Open3D recipe* is the multiway-registration tutorial applied to the same",
+        "of what the data allows), given them as its initial calibration (`--init`), so the pose graph's prior on what",
+        "the edges see little of sits at the truth too; *from truth, same prior* starts the registration at the true",
+        "poses with the prior left at the initial calibration (`--start-from`): the same cost from another start, which",
+        "is what the basin rows ask. The *Open3D recipe* is the multiway-registration tutorial applied to the same",
         "near-floor band after rigcal's ground stage (`bench/o3d_recipe.py`).",
         "",
         "**Reading the numbers.** The synthetic scenes carry a ZED-like stereo noise model whose smooth, static",
@@ -393,17 +401,19 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
         "",
         "![worst translation error per case, rigcal and the Open3D recipe](bench_accuracy.svg)",
         "",
-        "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | compute (s) | peak MB | from truth rot / trans | recipe rot / trans | recipe time (s) | recipe compute (s) | error ratio (trans) | speed ratio | speed ratio (compute) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | rigcal rot (°) | trans (mm) | gravity (°) | height (mm) | time (s) | compute (s) | peak MB | from truth rot / trans | from truth, same prior | recipe rot / trans | recipe time (s) | recipe compute (s) | error ratio (trans) | speed ratio | speed ratio (compute) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in cases:
         if c.group != "accuracy":
             continue
         r, t, o = c.results.get("rigcal", {}), c.results.get("from_truth"), c.results.get("recipe")
         if "failed" in r:
-            lines.append(f"| {c.name} | failed: {' '.join(r['failed'])} |" + " |" * 13)  # 15 columns
+            lines.append(f"| {c.name} | failed: {' '.join(r['failed'])} |" + " |" * 14)  # 16 columns
             continue
         truth_cell = f"{_f(t['rotation_deg'])} / {_f(t['translation_mm'], 1)}" if t else "–"
+        held = c.results.get("from_truth_held")
+        held_cell = f"{_f(held['rotation_deg'])} / {_f(held['translation_mm'], 1)}" if held else "–"
         if o and "failed" not in o:
             recipe_cell = f"{_f(o['rotation_deg'])} / {_f(o['translation_mm'], 1)}"
             ratio = f"{o['translation_mm'] / max(r['translation_mm'], 1e-3):.0f}×"
@@ -414,7 +424,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
             ratio = speed = speed_compute = recipe_time = recipe_compute = "–"
         lines.append(
             f"| {c.name} | {_f(r['rotation_deg'])} | {_f(r['translation_mm'], 1)} | {_f(r['gravity_deg'])} | {_f(r['height_mm'], 1)} | "
-            f"{_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {recipe_cell} | "
+            f"{_f(r['wall_s'], 1)} | {_f(r.get('compute_s'), 2)} | {_f(r['peak_mb'], 0)} | {truth_cell} | {held_cell} | {recipe_cell} | "
             f"{recipe_time} | {recipe_compute} | {ratio} | {speed} | {speed_compute} |"
         )
     real = [c for c in cases if c.real and "truth_floor_tilt_deg" in c.results]
@@ -511,6 +521,7 @@ def render_targets(cases: list[Case]) -> list[str]:
         return c.results[key]["rotation_deg"], c.results[key]["translation_mm"]
 
     near_misses: list[tuple[str, float]] = []  # basin rows missed by a few millimetres / hundredths of a degree
+    basins: list[tuple[str, float, float]] = []  # (row, ratio to the start at the truth, ... under the same prior)
 
     def basin(label: str, case: Case, truth: dict) -> None:
         rr, tt = err(case)
@@ -519,6 +530,11 @@ def render_targets(cases: list[Case]) -> list[str]:
             near_misses.append((label.rstrip(": ").replace(": ", " "), ratio))
         add(f"{label} within 1.2× of starting at the truth",
             f"{rr:.3f}° / {tt:.1f} mm against {truth['rotation_deg']:.3f}° / {truth['translation_mm']:.1f} mm: {ratio:.2f}×", ratio <= 1.2)
+        if held := case.results.get("from_truth_held"):
+            same = max(rr / held["rotation_deg"], tt / held["translation_mm"])
+            basins.append((label.rstrip(": ").replace(": ", " "), ratio, same))
+            add(f"{label} within 1.2× of starting at the truth, same prior",
+                f"against {held['rotation_deg']:.3f}° / {held['translation_mm']:.1f} mm: {same:.2f}×", same <= 1.2)
 
     free = [c for c in cases if c.group == "accuracy" and c.noise == "none" and "rigcal" in c.results and "failed" not in c.results["rigcal"]]
     if free:
@@ -642,6 +658,7 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  error (at b7ce880: seed 2 118 mm along the corridor against a reported std of 87 mm, seed 3 the far",
               "  side's yaw 0.56° off against 0.47°). Holding the reference's initial pose alone instead, as before",
               "  b7ce880, carried its 3° out to 0.17 and 0.67 m at the far end of the 12 m corridor (seeds 2 and 4).",
+              *_same_prior(basins),
               *told,
               "- **Real frames (1° / 40 mm)**: the data sets' own poses disagree with their depth by 1.1° / 2.1° (see",
               "  above); SUN3D's frames 116 and 422 overlap the first three too little (fitness below 0.15) to be tied to",
@@ -670,6 +687,22 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  holds on a fast day, not on a slow one.",
               *_gicp_note(cases)]
     return lines
+
+
+def _same_prior(basins: list[tuple[str, float, float]]) -> list[str]:
+    """The basin rows judged both ways: against the start at the truth, and against it under the same prior."""
+    if not basins:
+        return []
+    both = [label for label, old, same in basins if old > 1.2 and same > 1.2]
+    only_same = [label for label, old, same in basins if old <= 1.2 < same]
+    return ["- **The basin alone** (*from truth, same prior*: started at the truth with `--start-from`, the prior left",
+            "  at the initial calibration, so both runs minimise the same cost and only the start differs): "
+            f"{sum(same <= 1.2 for _, _, same in basins)} of {len(basins)} rows",
+            f"  within 1.2×, against {sum(old <= 1.2 for _, old, _ in basins)} of {len(basins)} when the prior sits at the truth too "
+            f"({'; '.join(f'{label} {old:.2f}× → {same:.2f}×' for label, old, same in basins)}).",
+            *([f"  Missed both ways: {', '.join(both)}."] if both else []),
+            *([f"  Missed only under the same prior: {', '.join(only_same)} (there, starting at the truth with the prior at the truth",
+               "  did worse than with the prior at the initial calibration: which points are sampled, above)."] if only_same else [])]
 
 
 def _gicp_draws(cases: list[Case], scene: str) -> list[tuple[Case, Case]]:

@@ -124,6 +124,7 @@ def refine(
     stage: Annotated[str, typer.Option(help="run every stage up to and including this one (ground, icp)")] = "icp",
     reference: Annotated[Optional[str], typer.Option(help="reference camera: every pose is relative to it and the icp stage keeps its yaw and position (the ground stage levels it like the others); default: the --init calibration's reference, else the first camera")] = None,
     init: Annotated[Optional[Path], typer.Option(help="calibration.json with initial poses (overrides the file's)")] = None,
+    start_from: Annotated[Optional[Path], typer.Option(help="calibration.json in the same world to start the registration from (e.g. an earlier refinement); the initial calibration (the file's poses or --init) still holds what the edges do not see, and the changes are counted from it")] = None,
     config: Annotated[Optional[Path], typer.Option(help="JSON file of stage parameters: {\"ground\": {...}, \"icp\": {...}}")] = None,
     icp_method: Annotated[Optional[IcpMethod], typer.Option(help="fine registration: point-to-plane (default) or GICP")] = None,
     icp_voxel_size: Annotated[Optional[float], typer.Option(help="finest ICP voxel size in metres")] = None,
@@ -164,7 +165,7 @@ def refine(
     outputs = [(output / name, "--output") for name in OUTPUT_FILES.values()]
     _refuse_overwriting_inputs(
         outputs + ([(export_mcap, "--export-mcap")] if export_mcap else []),
-        [(input, "INPUT"), (init, "--init"), (truth, "--truth"), (config, "--config")],
+        [(input, "INPUT"), (init, "--init"), (start_from, "--start-from"), (truth, "--truth"), (config, "--config")],
     )
     if export_mcap is not None and any(_same_file(export_mcap, path) for path, _ in outputs):
         raise InputError(f"is one of the files written into {output}", file=export_mcap, field="--export-mcap")
@@ -174,8 +175,8 @@ def refine(
         colmap_model = read_colmap_model(colmap_model)  # a missing or unreadable model is told before the work
     read_options = _mcap_options(input, world_frame, start, end, init is not None)
     result = run_refine(
-        input, stage, cfg, reference=reference, init=init, progress=_progress_printer(not quiet), config_source=config,
-        read_options=read_options,
+        input, stage, cfg, reference=reference, init=init, start_from=start_from, progress=_progress_printer(not quiet),
+        config_source=config, read_options=read_options,
     )
     truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None  # before anything is written
     written = write_outputs(result, output, colmap_model=colmap_model, export_mcap=export_mcap, world_frame=world_frame)

@@ -28,7 +28,7 @@ from .io.colmap import ColmapModel, apply_colmap_update, plan_colmap_update, rig
 from .rig import Dataset, Rig, check_dataset
 from .stages import StageContext, StageReport, Warning_, available_stages, stage_chain, stage_defects
 from .unproject import UnprojectConfig, unproject
-from .upright import initial_pose_warnings
+from .upright import convention_warnings, initial_pose_warnings
 
 BAND_Y = (-0.05, 0.30)  # the near-floor band for figures and exports, metres above the floor
 
@@ -169,6 +169,7 @@ def refine(
     *,
     reference: str | None = None,
     init: Calibration | str | Path | None = None,
+    start_from: Calibration | str | Path | None = None,
     progress: Callable[[str], None] | None = None,
     config_source: Path | None = None,
     read_options: dict[str, Any] | None = None,
@@ -181,11 +182,18 @@ def refine(
     ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.reader_for`).
     ``stages`` adds stage classes by name to the installed ones, for a flow that
     defines its own without packaging them (they may not take an installed name).
+    ``start_from`` (a calibration in the same world) is where the registration starts instead of the initial
+    calibration (the file's poses or ``init``), which still sets the pose graph's prior on every camera's yaw
+    and horizontal position and what the report counts changes from: a run started from an earlier
+    refinement, or at the truth with the same prior as a run from the initial calibration.
     """
     dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
+    if start_from is not None and not isinstance(start_from, Calibration):
+        start_from = read_calibration(start_from)
     start = initial_rig(dataset, init, reference)
+    begin = _started_from(start, start_from)
     by_init = reference is None and _reference_of(init, dataset.rig)
     _check_depth(dataset, start.reference, chosen="--reference" if reference is not None else "--init" if by_init else None)
     stages = _with_stages(available_stages(), stages or {})
@@ -195,8 +203,11 @@ def refine(
         raise InputError(str(exc.args[0]), field="--stage") from None
     configs = stage_configs(chain, stages, config or {}, config_source)
 
-    ctx = StageContext(dataset, start, progress)
+    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None)
     conventions = initial_pose_warnings(dataset, start.world_from_camera, init)
+    if start_from is not None:
+        conventions += convention_warnings({n: p for n, p in begin.world_from_camera.items() if n in start_from.world_from_sensor},
+                                           source=f"the starting calibration {start_from.source or ''}".rstrip())
     for message in dataset.warnings + conventions:
         ctx.warn("input", message)
     # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
@@ -228,6 +239,17 @@ def refine(
         cache=ctx.cache,
         read_seconds=read_seconds,
     )
+
+
+def _started_from(initial: Rig, start_from: Calibration | None) -> Rig:
+    """The rig the registration starts from: ``initial`` with the poses ``start_from`` has (the others keep theirs)."""
+    if start_from is None:
+        return initial
+    known = {n: p for n, p in start_from.world_from_sensor.items() if n in initial.sensors}
+    if not known:
+        raise InputError(f"names no camera of the input (it has {', '.join(sorted(start_from.world_from_sensor))}; the input has "
+                         f"{', '.join(initial.names)})", file=start_from.source, field="sensors")
+    return initial.with_poses(known)
 
 
 def _check_depth(dataset: Dataset, reference: str, chosen: str | None) -> None:

@@ -63,11 +63,20 @@ class StageContext:
 
     ``cache`` lets stages share derived data (for example camera-frame point
     clouds) so that no stage recomputes what another already has.
+
+    ``initial`` is the initial calibration when the run starts elsewhere
+    (``refine(start_from=...)``), None when it starts there. A stage that
+    measures part of a pose outright (the ground stage: pitch, roll, height)
+    corrects it in ``initial`` too; what is left of it is what priors on the
+    rest hold the cameras to (the ICP stage's pose graph: yaw and horizontal
+    position).
     """
 
-    def __init__(self, dataset: Dataset, rig: Rig | None = None, progress: Callable[[str], None] | None = None):
+    def __init__(self, dataset: Dataset, rig: Rig | None = None, progress: Callable[[str], None] | None = None,
+                 initial: Rig | None = None):
         self.dataset = dataset
         self.rig = rig or dataset.rig
+        self.initial = initial
         self.cache: dict[str, Any] = {}
         self.warnings: list[Warning_] = []
         self.uncertainty: dict[str, dict[str, list[float]]] = {}
@@ -80,6 +89,11 @@ class StageContext:
 
     def set_pose(self, name: str, world_from_camera: np.ndarray) -> None:
         self.rig = self.rig.with_poses({name: world_from_camera})
+
+    def correct_initial(self, name: str, correct: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Apply to a camera's initial pose what a stage did to its current one (nothing when they are the same)."""
+        if self.initial is not None:
+            self.initial = self.initial.with_poses({name: correct(self.initial.world_from_camera[name])})
 
     def warn(self, stage: str, message: str, *cameras: str) -> None:
         self.warnings.append(Warning_(stage, message, tuple(cameras)))

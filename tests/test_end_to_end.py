@@ -63,6 +63,35 @@ def test_reference_option_changes_the_rig_frame(scene_dir, tmp_path, capsys):
     np.testing.assert_allclose(np.array(doc["sensors"]["cam2"]["cam_from_rig"]), np.eye(4), atol=1e-12)
 
 
+def test_a_run_started_at_the_truth_counts_its_changes_from_the_initial_calibration(scene_dir, tmp_path, capsys):
+    """``--start-from`` moves where the registration starts, not the initial calibration: every camera's
+    correction is still counted from the file's poses (here about their error against the truth, the
+    reference's levelling aside), and the result is as accurate as from the file's poses."""
+    out = tmp_path / "out"
+    truth = scene_dir / "truth.json"
+    assert main(["refine", str(scene_dir / "scene.h5"), "--start-from", str(truth), "-o", str(out), "-q"]) == 0
+    doc = json.loads((out / "calibration.json").read_text())
+    initial, true = read_depth_file(scene_dir / "scene.h5").rig.world_from_camera, read_calibration(truth).world_from_sensor
+    off = {n: 1000 * np.linalg.norm(initial[n][:3, 3] - true[n][:3, 3]) for n in initial}  # each camera's own, in the world
+    for name, mm in off.items():  # 25-84 mm here; the refined cameras are within 30 mm of the truth
+        assert abs(doc["sensors"][name]["correction"]["translation_mm"] - mm) < 35, name
+    assert max(off.values()) > 70
+    errors = _errors(out, scene_dir)
+    assert max(e.rotation_deg for e in errors.values()) < 0.3 and max(e.translation_mm for e in errors.values()) < 30
+
+
+def test_a_start_naming_no_camera_of_the_input_is_refused(scene_dir, tmp_path, capsys):
+    other = tmp_path / "other.json"
+    doc = json.loads((scene_dir / "truth.json").read_text())
+    doc["sensors"] = {f"x{n}": s for n, s in doc["sensors"].items()}
+    doc["reference"] = "xcam0"
+    other.write_text(json.dumps(doc))
+    assert main(["refine", str(scene_dir / "scene.h5"), "--start-from", str(other), "-o", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"{other}: sensors: names no camera of the input" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
 def test_refine_does_not_load_open3d(scene_dir, tmp_path):
     """Open3D's import alone takes 0.4-2.4 s on the 2-core machine, a tenth of a 4-camera run or more:
     ``rigcal refine`` (every stage and the report) must not need it."""

@@ -341,6 +341,31 @@ def test_graph_unobserved_offset_rests_on_the_initial_calibration_of_the_whole_r
     assert np.min(tied) > 1.0  # and what the edges alone tie is flagged
 
 
+def test_graph_started_elsewhere_is_held_to_the_initial_calibration():
+    """Solved from the truth with the initial calibration's prior held where that calibration put the cameras
+    (``Priors.held``: a run with ``start_from``), the rig comes out as solved from the initial calibration, the
+    far side's unseen cross-corridor offset included; with the prior at the truth instead, that offset is the
+    truth's. The reference stays where the solve started."""
+    from rigcal_icp.posegraph import Priors
+
+    config = GraphConfig(prior_weight=0.0, consistency_test=False)
+    std = (np.radians(3.0), 0.1)
+    rng, apart = np.random.default_rng(12), []
+    for _ in range(5):
+        names, truth, initial, edges = _corridor_graph(rng)
+        ref = names[0]
+        relative = lambda result: {n: poses.invert(result.poses[ref]) @ result.poses[n] for n in names}  # noqa: E731
+        from_initial = relative(solve(initial, ref, edges, config, Priors(initial_std=std)))
+        started = solve(truth, ref, edges, config, Priors(initial_std=std, held=initial))
+        at_truth = relative(solve(truth, ref, edges, config, Priors(initial_std=std)))
+        assert np.array_equal(started.poses[ref], truth[ref])
+        for n in names[1:]:
+            assert _rotation_deg(relative(started)[n], from_initial[n]) < 1e-4, n
+            assert np.linalg.norm(relative(started)[n][:3, 3] - from_initial[n][:3, 3]) < 1e-5, n
+        apart.append(max(np.linalg.norm(at_truth[n][:3, 3] - from_initial[n][:3, 3]) for n in names[1::2]))
+    assert np.median(apart) > 0.04, apart  # where the prior sits decides the unseen offset: 1-16 cm apart here
+
+
 @pytest.mark.parametrize("reference", ["fixed", "gauge"])
 def test_tied_is_relative_to_the_reference_on_every_axis(reference):
     """What the edges tie is taken relative to the reference on all six axes: in 'gauge' mode with no levelling

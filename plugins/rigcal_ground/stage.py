@@ -64,6 +64,7 @@ class GroundStage:
         for name, floor in choice.floors.items():
             levelled, correction = level(ctx.rig.world_from_camera[name], floor.fit.plane)
             ctx.set_pose(name, levelled)
+            ctx.correct_initial(name, lambda pose: level(pose, floor.fit.plane)[0])
             floors[name] = floor.fit.plane
             report.cameras[name] = {
                 "status": "levelled",

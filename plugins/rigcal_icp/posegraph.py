@@ -93,6 +93,9 @@ class Priors:
 
     levelling_scale: dict[str, float] = field(default_factory=dict)
     initial_std: tuple[float, float] | None = None
+    # Where that prior holds a camera's yaw and horizontal position when it is not the pose the graph refers to
+    # (a run started elsewhere than the initial calibration): the initial calibration, levelled like the rest.
+    held: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -256,6 +259,7 @@ class _Problem:
         self.prior_scale = priors.levelling_scale
         std = priors.initial_std
         self.initial_info = None if std is None else np.array([std[0] ** -2, std[1] ** -2, std[1] ** -2])
+        self.held = priors.held
         self.stay = np.r_[
             np.full(3, 1.0 / np.radians(config.unobserved_rotation_deg) ** 2), np.full(3, 1.0 / config.unobserved_translation_m**2)
         ]
@@ -327,7 +331,7 @@ class _Problem:
             if self.prior_info * scale > 0:
                 out += [(self.prior_info * scale, tilt, tilt_jac), (self.height_info * scale, height, height_jac)]
         if self.initial_info is not None and initial_prior:
-            out.append((self.initial_info, _yaw_xz(pose, start), _AXES[YAW_XZ]))
+            out.append((self.initial_info, _yaw_xz(pose, self.held.get(name, start)), _AXES[YAW_XZ]))
         elif name == self.reference:
             out.append((ANCHOR_INFO, _yaw_xz(pose, start), _AXES[YAW_XZ]))
         return out

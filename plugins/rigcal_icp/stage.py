@@ -76,7 +76,8 @@ class IcpStage:
         rig = ctx.rig
         ground = dict(rig.world_from_camera)
         prior = {n: 0.0 if any(f in ctx.flags.get(n, []) for f in GROUND_FAILURE_FLAGS) else 1.0 for n in rig.names}
-        priors = posegraph.Priors(prior, (np.radians(config.coarse.initial_rotation_deg), config.coarse.initial_translation_m))
+        initial = {} if ctx.initial is None else dict(ctx.initial.world_from_camera)  # a run started elsewhere: held to it
+        priors = posegraph.Priors(prior, (np.radians(config.coarse.initial_rotation_deg), config.coarse.initial_translation_m), initial)
         # Round 1 registers the bands where the ground stage put the cameras; each later round builds
         # them again where the last pose graph put them and registers every pair once more, fine stage
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
