@@ -292,12 +292,14 @@ def validate(
     for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
         table.add_column(col, justify="left" if col in ("camera", "verdict") else "right", overflow="fold")
     for name, c in result.cameras.items():
-        verdict = _styled(c["holds"], "holds" if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
+        held = "holds" + (f" to within {w['rotation_deg']:.2f}° / {w['translation_mm']:.0f} mm (3σ)" if (w := c.get("holds_within")) else "")
+        verdict = _styled(c["holds"], held if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
         figures = (f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}") if "correction_rotation_deg" in c else ("–", "–")
         table.add_row(name, *figures, str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
     if output is not None:
         out.print(f"validation: {write_validation(Path(output) / REPLAY_FILES['validation'], result)}")
+        (Path(output) / REPLAY_FILES["plot"]).unlink(missing_ok=True)  # an earlier replay's plot: not of this verdict
     for message in result.warnings:
         out.print(f"[yellow]warning[/yellow]: {message}")
     if result.holds:

@@ -16,14 +16,14 @@ from typing import Any, NamedTuple
 
 from .errors import CalibrationError, InputError, told
 from .evaluate import AXES
-from .io.atomic import write_text
+from .io.atomic import write_texts
 from .io.calibration import Calibration
 from .io.mcap import read_mcap, recording_seconds
 from .io.mcap.collect import ChunkCache
 import numpy as np
 
 from . import poses
-from .validate import Tolerances, absent_cameras, moved_reasons, unresolved, validate, validation_document
+from .validate import Tolerances, absent_cameras, moved_reasons, reference_warning, unresolved, validate, validation_document
 
 
 @dataclass
@@ -95,7 +95,7 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
     times it (1.73 / 0.99 with 4).
 
     The reference cannot move by construction (every pose is relative to it); it
-    moved when the other cameras all turned the same way, by :func:`_common_turn`.
+    moved when the other cameras all turned or shifted the same way, by :func:`_common_turn` and :func:`_common_shift`.
     """
     sigma, blind, checked = {}, {}, [n for n in now.refined if n in first and n not in now.unchecked]
     for name in checked:
@@ -117,8 +117,10 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
         # The cameras first checked with the reference estimate its move (one first checked later is judged by the
         # caller against the window that first checked it: replay_validate).
         along = {m: c for m, c in change.items() if m != reference and first[m].start_s <= first[reference].start_s}
-        turned = _common_turn(along, {m: floor + tol.change_sigma_share * sigma[m] for m in along}, blind)
-        if turned is not None:
+        own = {m: floor + tol.change_sigma_share * sigma[m] for m in along}
+        turned, shifted = _common_turn(along, own, blind), _common_shift(along, own, blind)
+        if turned is not None or shifted is not None:
+            turned = np.zeros(3) if turned is None else turned
             # The others moved with the reference: each is judged on what is left with the reference's move taken
             # out (their common turn about its centre, then their common shift), else the far ones' lever arm named
             # them moved too (640×360, a 1° / 2 cm knock of the reference: cam2 and cam3 "shifted by 114 mm").
@@ -133,12 +135,12 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
             # shifted by 81.6 mm", a knocked one said to hold. Equally few: the data cannot tell which.
             # Counted as _common_turn counts: a camera no edge ties to the reference about an axis the others turned
             # about cannot say whether the reference turned (its lever arm under the turn is no evidence either).
-            own = {m: floor + tol.change_sigma_share * sigma[m] for m in along}
             seen = {m: np.array([a not in blind[m] for a in AXES]) for m in along}
             counted = [m for m in along if not any(ROTATION_AXES[k] in blind[m] for k in np.flatnonzero(turned))]
 
             def beyond(c: dict[str, np.ndarray], m: str) -> bool:
-                return bool(np.any((np.abs(c[m]) > own[m]) & seen[m]))
+                flat = seen[m][3] and seen[m][5] and np.hypot(*(c[m][[3, 5]] / own[m][[3, 5]])) > 1.0  # (a shift's limit ellipse)
+                return bool(np.any((np.abs(c[m]) > own[m]) & seen[m]) or flat)
 
             changed = [m for m in counted if beyond(along, m)]
             left_moved = [m for m in counted if beyond(left, m)]
@@ -152,10 +154,12 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
                 return moved
             moved.update(judged(left) if len(left) > 2 else _judged_as_a_pair(left, floor, sigma, tol))
             axis = int(np.argmax(np.abs(turned)))
+            how = [f"turned by about {turned[axis]:+.2f}° about {ROTATION_AXES[axis]}"] if turned.any() else []
+            if shifted is not None:
+                how.append(f"shifted by about {np.hypot(*shifted):.0f} mm (x {shifted[0]:+.0f}, z {shifted[1]:+.0f} mm)")
             moved[reference] = Change(
                 True, np.r_[-turned, -1000.0 * shift],
-                f"the other cameras all turned by about {turned[axis]:+.2f}° about {ROTATION_AXES[axis]} since "
-                f"{first[reference].start_s:.1f} s: the reference moved"
+                f"the other cameras all {' and '.join(how)} since {first[reference].start_s:.1f} s: the reference moved"
                 + (" (the mean of two cameras that disagree: how far it moved is uncertain)" if len(left) == 2 and any(moved[m].moved for m in left) else ""),
                 undo,
             )
@@ -240,8 +244,9 @@ def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], bl
     """Did the cameras (all but the reference) turn together? Then the reference did, the other way: their common
     turn (degrees per world axis; 0 on an axis they did not turn about together), else None.
 
-    Rotation only: a weakly seen translation, e.g. along a corridor, drifts for a
-    whole chain of cameras at once. Per axis, only the cameras an accepted edge
+    Rotation only, axis by axis (a shift is :func:`_common_shift`'s, judged as one
+    horizontal vector: a weakly seen translation, e.g. along a corridor, drifts for
+    a whole chain of cameras at once, so it needs their σ in its limit). Per axis, only the cameras an accepted edge
     ties to the reference on it count (a group of cameras the edges join to each
     other but not to the reference turns as one where the data lets it: on a
     320×180 replay three such cameras turned by 0.9-1.5° of yaw between windows,
@@ -260,6 +265,32 @@ def _common_turn(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], bl
         if len(beyond) >= max(2, len(seen) - 1):
             turned[k] = common
     return turned if turned.any() else None
+
+
+def _common_shift(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], blind: dict[str, frozenset[str]]) -> np.ndarray | None:
+    """Did the cameras (all but the reference) shift together horizontally? Then the reference did, the other way:
+    their common shift ([x, z], mm), else None. :func:`_common_turn`'s rule for the horizontal shift as one vector:
+    among the cameras an accepted edge ties to the reference on x and z, all but one (at least two) must have moved
+    along the median shift by more than their own change limit in that direction.
+
+    A reference shifted by 2 cm had each other camera change by 16-36 mm, against a change limit of 12 mm plus
+    the median term, 2 times about the same, so every camera held and the replay said so (at 3 cm it named one
+    of them instead). Over the sweep of replays (3 scenes × 3 seeds, HD720 and 672×378), the others' common
+    shift reached at most 0.53 of their limit in the clean ones; with the reference shifted by 2 cm 0.68-1.41
+    (five of eighteen below 1), by 3 cm 1.11-2.08 (corridor seed 2 is not judged: no edge ties its cameras'
+    positions along it to the reference). A shift along a corridor's weakly seen length, which the whole chain
+    of cameras makes at once, comes with a σ, and so a limit, to match: clean, 13-14 mm of it gave 0.30-0.53.
+    """
+    seen = [m for m in change if not {"tx", "tz"} & set(blind.get(m, frozenset()))]
+    if len(seen) < 2:
+        return None
+    common = np.median([change[m][[3, 5]] for m in seen], axis=0)
+    size = np.hypot(*common)
+    if not size > 0:
+        return None
+    u = common / size
+    ratios = sorted((float(change[m][[3, 5]] @ u) / float(np.hypot(*(u * limit[m][[3, 5]]))) for m in seen), reverse=True)
+    return common if ratios[max(2, len(seen) - 1) - 1] > 1.0 else None
 
 
 def _sigma(check, name: str) -> np.ndarray:
@@ -397,15 +428,8 @@ def replay_validate(
         axes = set(checks[-1].get("unobserved") or ()) if checks else set()  # a move is named only if the last window sees it
         if axes:
             blind[name] = sorted(axes, key=AXES.index)
-    others = [n for n in names if n != calibration.reference]
-    tie = any(TIE in w for m in moved.values() for w in m["why"])
-    if others and set(others) <= set(moved) and not tie:
-        warnings.append(
-            f"every camera, the reference '{calibration.reference}' too, appears to have moved: is the calibration of this rig?"
-            if calibration.reference in moved else
-            f"every camera except the reference '{calibration.reference}' appears to have moved: "
-            "more likely the reference camera itself moved"
-        )
+    if not any(TIE in w for m in moved.values() for w in m["why"]):  # (a tie says so itself)
+        warnings += reference_warning(calibration.reference, [n for n in names if n != calibration.reference], moved, snapshot=False)
     # Up to when every camera was checked: the earliest of their last checked windows' middles.
     last_checked = [max(_middle(w) for w in results if _checked_in(w, n)) for n in names
                     if n not in unchecked and any(_checked_in(w, n) for w in results)]
@@ -464,8 +488,7 @@ REPLAY_FILES = {"validation": "validation.json", "plot": "validation.svg"}  # in
 
 
 def write_replay(outdir: str | Path, replay: Replay) -> dict[str, Path]:
+    """validation.json and validation.svg, written as one set (a failed write leaves neither half of a new pair)."""
     outdir = Path(outdir)
-    return {
-        "validation": write_text(outdir / REPLAY_FILES["validation"], json.dumps(replay.to_json(), indent=2) + "\n"),
-        "plot": write_text(outdir / REPLAY_FILES["plot"], replay_svg(replay)),
-    }
+    texts = {"validation": json.dumps(replay.to_json(), indent=2) + "\n", "plot": replay_svg(replay)}
+    return dict(zip(texts, write_texts({outdir / REPLAY_FILES[kind]: text for kind, text in texts.items()})))

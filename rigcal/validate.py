@@ -149,18 +149,24 @@ def validate(
         if floor:
             entry["floor_tilt_deg"] = round(float(floor["tilt_deg"]), 4)
             entry["floor_height_mm"] = round(float(floor["height_mm"]), 2)
-        reasons = moved_reasons(entry, tol)
-        entry["holds"] = not reasons
-        entry["why"] = reasons
         coarse = unresolved(entry, tol, snapshot) if unc and name != calibration.reference else None
         # In a replay's window a camera pinned down too loosely is unchecked whatever its correction: there the
         # windows wander more than a knock moves it (320×180, a clean recording: "rotated by 4.82°" at 3.03 σ).
-        if reasons and not (coarse and not snapshot):
+        # Its floor still counts: the ground stage measures tilt and height outright, however loose the rest (a
+        # camera pitched 2°, its floor tilted 2.05° at σ 0.07°, was "too loosely pinned down" by its yaw's σ 2.95°).
+        reasons = floor_reasons(entry, tol) if coarse and not snapshot else moved_reasons(entry, tol)
+        entry["holds"] = not reasons
+        entry["why"] = reasons
+        if reasons:
             moved.append(name)
         elif name in failed or coarse:
             entry["holds"] = None
             entry["why"] = [coarse or f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
             unchecked.append(name)
+        elif snapshot and unc and (within := checked_to(entry, tol)):
+            entry["holds_within"] = {"rotation_deg": round(within[0], 3), "translation_mm": round(within[1], 1)}
+            entry["why"] = [f"holds to within {within[0]:.2f}° / {within[1]:.0f} mm, the data's 3σ (the tolerance is "
+                            f"{tol.rotation_deg:g}° / {tol.translation_mm:g} mm): a move up to that would not show"]
         cameras[name] = entry
     if snapshot:  # (a replay judges what no window had by itself)
         for name in absent_cameras(calibration, dataset.rig.names):
@@ -171,7 +177,24 @@ def validate(
         for e in (icp.edges if icp else [])
     ]
     warnings = intrinsics_mismatch(calibration, dataset) + [w.message for w in result.warnings]
+    if snapshot:  # (a replay says it of the whole recording)
+        warnings += reference_warning(calibration.reference, [n for n in cameras if n != calibration.reference], moved, snapshot=True)
     return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+
+
+def reference_warning(reference: str, others: list[str], moved, snapshot: bool) -> list[str]:
+    """What it means when every camera but the reference is named moved: every pose is relative to the reference,
+    so a move of the reference shows as all the others moving. One snapshot cannot tell the two apart, nor can
+    a replay with one camera besides the reference."""
+    if not others or not set(others) <= set(moved):
+        return []
+    if reference in moved:
+        return [f"every camera, the reference '{reference}' too, appears to have moved: is the calibration of this rig?"]
+    if len(others) == 1:
+        return [f"with one camera besides the reference the data cannot tell whether '{others[0]}' or the reference "
+                f"'{reference}' moved: every pose is relative to the reference"]
+    return [f"every camera except the reference '{reference}' appears to have moved: more likely the reference camera itself "
+            "moved" + (" (one check cannot tell; a replay of a recording through the move can)" if snapshot else "")]
 
 
 def absent_cameras(calibration: Calibration, names) -> list[str]:
@@ -224,11 +247,24 @@ def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] 
         reasons.append(f"rotated by {rotation_deg:.2f}°")
     if translation_mm > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
         reasons.append(f"shifted by {translation_mm:.1f} mm")
+    return reasons + floor_reasons(entry, tol)
+
+
+def floor_reasons(entry: dict, tol: Tolerances) -> list[str]:
+    """Why a camera's floor, as the ground stage measured it in the calibrated world, says it moved."""
+    reasons = []
     if "floor_tilt_deg" in entry and abs(entry["floor_tilt_deg"]) > tol.tilt_deg:
         reasons.append(f"floor tilted by {entry['floor_tilt_deg']:.2f}°")
     if "floor_height_mm" in entry and abs(entry["floor_height_mm"]) > tol.height_mm:
         reasons.append(f"floor off by {entry['floor_height_mm']:.1f} mm")
     return reasons
+
+
+def checked_to(entry: dict, tol: Tolerances) -> tuple[float, float] | None:
+    """The smallest correction (degrees, mm) a snapshot calls a move of a camera, where its 3σ makes that more than
+    the tolerance (None where the tolerance is): :func:`moved_reasons` excuses a correction up to 3σ."""
+    within = (max(tol.rotation_deg, 3 * entry["sigma_rotation_deg"]), max(tol.translation_mm, 3 * entry["sigma_translation_mm"]))
+    return within if within[0] > tol.rotation_deg or within[1] > tol.translation_mm else None
 
 
 def unresolved(entry: dict, tol: Tolerances, snapshot: bool = True) -> str | None:

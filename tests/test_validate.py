@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from rigcal import poses
 from rigcal.cli import main
 from rigcal.io.mcap import knock_pose, write_scene_mcap
 from rigcal.synth import SynthConfig, generate, truth_json, write_scene
@@ -29,10 +30,40 @@ def files(scene, tmp_path_factory):
 
 
 def test_true_calibration_holds(files, tmp_path, capsys):
+    """... and says to within what where the data's 3σ is beyond the tolerance (here every camera's translation:
+    σ 11 mm, 3σ 32-34 mm against 25 mm): a 27 mm knock had "held" with not a word."""
     depth, truth, _ = files
     assert main(["validate", str(depth), "--calibration", str(truth), "-o", str(tmp_path), "-q"]) == 0
     doc = json.loads((tmp_path / "validation.json").read_text())
     assert doc["verdict"] == "holds" and doc["moved"] == []
+    beyond = [n for n, c in doc["cameras"].items() if n != "cam0" and 3 * c["sigma_translation_mm"] > 25]
+    assert beyond and "holds_within" not in doc["cameras"]["cam0"]
+    for name in beyond:
+        c = doc["cameras"][name]
+        assert c["holds"] is True and c["holds_within"]["translation_mm"] == pytest.approx(3 * c["sigma_translation_mm"], abs=0.1)
+        assert c["why"][0].startswith(f"holds to within {c['holds_within']['rotation_deg']:.2f}° / ")
+
+
+def test_a_snapshot_with_every_camera_but_the_reference_moved_says_the_reference_may_have(files, tmp_path, capsys):
+    """The reference knocked by 1° / 2 cm: every other camera is named, as one check must (every pose is relative
+    to the reference), and now a warning says that more likely the reference moved; it had said nothing."""
+    depth, truth, _ = files
+    doc = json.loads(truth.read_text())
+    doc["sensors"]["cam0"]["world_from_sensor"] = knock_pose(np.array(doc["sensors"]["cam0"]["world_from_sensor"]), 1.0, 0.02).tolist()
+    cal = tmp_path / "reference_knocked.json"
+    cal.write_text(json.dumps(doc))
+    assert main(["validate", str(depth), "--calibration", str(cal), "-o", str(tmp_path / "out"), "-q"]) == 1
+    result = json.loads((tmp_path / "out" / "validation.json").read_text())
+    assert result["moved"] == ["cam1", "cam2", "cam3"]
+    assert any(w.startswith("every camera except the reference 'cam0' appears to have moved: more likely the reference camera "
+                            "itself moved (one check cannot tell") for w in result["warnings"])
+
+
+def test_a_snapshot_written_where_a_replay_was_leaves_no_plot_of_that_replay(files, tmp_path):
+    depth, truth, _ = files
+    (tmp_path / "validation.svg").write_text("<svg>an earlier replay's plot</svg>")
+    assert main(["validate", str(depth), "--calibration", str(truth), "--stage", "ground", "-o", str(tmp_path), "-q"]) == 0
+    assert (tmp_path / "validation.json").exists() and not (tmp_path / "validation.svg").exists()
 
 
 def test_knocked_camera_is_named(files, tmp_path, capsys):
@@ -101,6 +132,22 @@ def test_replay_names_a_knocked_reference_camera(scene, tmp_path):
     # By how much: the others' common turn and shift (the knock was 1° of yaw and 20 mm); they were "shifted by 34 mm".
     assert doc["moved"]["cam0"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)
     assert doc["moved"]["cam0"]["translation_mm"] == pytest.approx(20.0, abs=6.0)
+
+
+def test_replay_names_a_reference_camera_shifted_without_turning(scene, tmp_path):
+    """The reference shifted 3 cm sideways, not turned: the others all change alike, each by less than the median
+    term excused, so the replay had named one of them (2 cm: said it holds). Their common shift names the
+    reference, by about how much it moved."""
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    rec = tmp_path / "ref_shift.mcap"
+    write_scene_mcap(scene, rec, knock_camera="cam0", knock_at=0.5, knock_yaw_deg=0.0, knock_translation_m=0.03)
+    replay = replay_validate(rec, Calibration(scene.truth.reference, dict(scene.truth.world_from_camera)), windows=2)
+    assert list(replay.moved) == ["cam0"]
+    assert replay.moved["cam0"]["why"][0].startswith("the other cameras all shifted by about")
+    assert replay.moved["cam0"]["translation_mm"] == pytest.approx(30.0, abs=8.0)
+    assert replay.moved["cam0"]["rotation_deg"] < 0.2
 
 
 def test_a_camera_the_data_cannot_check_does_not_hold(files, tmp_path, capsys):
@@ -346,6 +393,39 @@ def test_a_skipped_window_keeps_the_notes_of_its_error(tmp_path, monkeypatch):
     skipped = [w for w in replay.warnings if "cannot be checked and is skipped" in w]
     assert len(replay.windows) == 1 and len(skipped) == 1
     assert skipped[0].endswith("no camera sees a usable floor Perhaps why: camera(s) cam1 look 80° up")
+
+
+def test_a_replay_window_counts_the_floor_of_a_camera_otherwise_too_loosely_pinned_down(tmp_path):
+    """320×180: the windows wander more than a knock moves a camera, so a camera is unchecked there by its yaw's σ,
+    but its floor tilt is measured outright: a calibration with cam1 pitched 2° (its floor tilted 2.05° at σ 0.07°)
+    had it "could not be checked"."""
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=4, seed=1))
+    rec = tmp_path / "clean.mcap"
+    write_scene_mcap(scene, rec)
+    world_from_camera = dict(scene.truth.world_from_camera)
+    pose = world_from_camera["cam1"]
+    world_from_camera["cam1"] = poses.make_pose(poses.so3_exp([np.radians(2.0), 0.0, 0.0]) @ pose[:3, :3], pose[:3, 3])
+    replay = replay_validate(rec, Calibration(scene.truth.reference, world_from_camera), windows=2)
+    assert list(replay.moved) == ["cam1"] and replay.moved["cam1"]["why"][0].startswith("floor tilted by 2.0")
+    assert all(w["cameras"][n]["holds"] is None for w in replay.windows for n in replay.unchecked)  # the others stay unchecked
+
+
+def test_a_two_camera_replay_says_it_cannot_tell_which_moved(tmp_path):
+    """With one camera besides the reference, the one knocked is named and the warning says the data cannot tell it
+    from the reference moving; it had said the reference more likely moved."""
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    scene = generate(SynthConfig(scene="furnished", cameras=2, width=1280, height=720, frames=4, seed=1))
+    rec = tmp_path / "knock.mcap"
+    write_scene_mcap(scene, rec, knock_camera="cam1", knock_at=0.5)
+    replay = replay_validate(rec, Calibration(scene.truth.reference, dict(scene.truth.world_from_camera)), windows=2)
+    assert list(replay.moved) == ["cam1"]
+    assert "with one camera besides the reference the data cannot tell whether 'cam1' or the reference 'cam0' moved" in " ".join(replay.warnings)
+    assert "more likely the reference" not in " ".join(replay.warnings)
 
 
 def test_a_window_length_that_makes_too_many_windows_is_refused(tmp_path):
