@@ -318,16 +318,23 @@ def accuracy_svg(cases: list[Case], width: int = 760) -> str:
 def render_validation(rows: list[dict], vga: list[dict] | None = None, low: list[dict] | None = None) -> list[str]:
     if not rows:
         return []
-    from validation import honest
+    from validation import REFERENCE_SHIFT_M, honest
 
-    knocked = [r for r in rows if r["knocked"]]
+    knocked = [r for r in rows if r["recording"] == "knocked"]
     clean = [r for r in rows if not r["knocked"]]
     below = []
+
+    def shifted(sweep: list[dict]) -> str:
+        rs = [r for r in sweep if r["recording"] == "reference shifted"]
+        wrong = [r for r in rs if any(m != r["knocked"] for m in r["moved"])]
+        return (f"; reference shifted {REFERENCE_SHIFT_M * 100:.0f} cm sideways (not turned) named **{sum(r['correct'] for r in rs)} "
+                f"of {len(rs)}**, another camera named instead **{len(wrong)} of {len(rs)}**") if rs else ""
+
     if vga:
-        vk, vc = [r for r in vga if r["knocked"]], [r for r in vga if not r["knocked"]]
+        vk, vc = [r for r in vga if r["recording"] == "knocked"], [r for r in vga if not r["knocked"]]
         below = [f"- the same sweep at 672×378 (about the ZED's VGA mode, 672×376): knocked camera named correctly "
                  f"**{sum(r['correct'] for r in vk)} of {len(vk)}**, clean recordings passed **{sum(r['correct'] for r in vc)} of {len(vc)}**"
-                 + "".join(f"; missed: {r['scene']} seed {r['seed']}, {r['knocked']}" for r in vk if not r["correct"])]
+                 + "".join(f"; missed: {r['scene']} seed {r['seed']}, {r['knocked']}" for r in vk if not r["correct"]) + shifted(vga)]
     if low:
         unchecked = [r for r in low if not r["moved"] and r.get("unchecked")]
         wrong = [r for r in low if not honest(r)]
@@ -337,9 +344,11 @@ def render_validation(rows: list[dict], vga: list[dict] | None = None, low: list
                      + "".join(f" ({r['scene']} seed {r['seed']} {r['recording']}: moved {', '.join(r['moved']) or '–'})" for r in wrong))
     lines = ["", "## Replay validation (`rigcal validate rec.mcap`)", "",
              "ROS 2 recordings of every scene kind (HD720, 6 frames), clean or with one camera knocked by 1° of yaw and",
-             "2 cm half-way through, replayed in 2 windows against the true calibration (`bench/validation.py`).", "",
+             "2 cm half-way through (and at HD720 and 672×378 one with the reference shifted sideways instead), replayed",
+             "in 2 windows against the true calibration (`bench/validation.py`).", "",
              f"- knocked camera named correctly: **{sum(r['correct'] for r in knocked)} of {len(knocked)}**",
              f"- clean recordings passed (no false alarm): **{sum(r['correct'] for r in clean)} of {len(clean)}**",
+             *([f"- {shifted(rows)[2:]}"] if shifted(rows) else []),
              f"- time per replay: {min(r['seconds'] for r in rows):.0f}–{max(r['seconds'] for r in rows):.0f} s", *below, "",
              "| scene | seed | recording | knocked | reported moved | correct |", "|---|---|---|---|---|---|"]
     lines += [f"| {r['scene']} | {r['seed']} | {r['recording']} | {r['knocked'] or '–'} | {', '.join(r['moved']) or '–'} | {'yes' if r['correct'] else '**no**'} |" for r in rows]
@@ -889,9 +898,9 @@ def main() -> int:
     print("replay validation sweep …", flush=True)
     import validation
 
-    sweep = validation.run(1 if args.quick else 3)
+    sweep = validation.run(1 if args.quick else 3, shift_reference=True)
     print("replay validation sweep at 672×376 …", flush=True)
-    vga = validation.run(1 if args.quick else 3, width=672)
+    vga = validation.run(1 if args.quick else 3, width=672, shift_reference=True)
     print("replay validation sweep at 320×180 …", flush=True)
     low = validation.run(1 if args.quick else 3, width=320)
     print("long replay …", flush=True)

@@ -26,9 +26,13 @@ from rigcal.synth import SynthConfig, generate, truth_json
 SCENES = ("furnished", "bare", "corridor")
 
 
-def run(seeds: int, width: int = 1280) -> list[dict]:
+REFERENCE_SHIFT_M = 0.03  # the reference camera shifted sideways, not turned: only the others' common shift shows it
+
+
+def run(seeds: int, width: int = 1280, shift_reference: bool = False) -> list[dict]:
     """The sweep at ``width`` pixels (16:9): HD720 by default; 672 is the ZED's VGA mode; at 320 the windows
-    wander more than a knock moves a camera, and an honest replay says "unchecked" (:func:`honest`)."""
+    wander more than a knock moves a camera, and an honest replay says "unchecked" (:func:`honest`).
+    ``shift_reference``: a third recording of each, the reference shifted by ``REFERENCE_SHIFT_M`` half-way."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for scene_name in SCENES:
@@ -36,9 +40,13 @@ def run(seeds: int, width: int = 1280) -> list[dict]:
                 scene = generate(SynthConfig(scene=scene_name, seed=seed, frames=6, width=width, height=round(width * 9 / 16)))
                 truth = Calibration(scene.truth.reference, dict(scene.truth.world_from_camera))
                 knocked = scene.truth.names[1 + seed % (len(scene.truth.names) - 1)]
-                for label, knock in (("clean", None), ("knocked", knocked)):
+                recordings = [("clean", None, {}), ("knocked", knocked, {})]
+                if shift_reference:
+                    recordings.append(("reference shifted", scene.truth.reference,
+                                       {"knock_yaw_deg": 0.0, "knock_translation_m": REFERENCE_SHIFT_M}))
+                for label, knock, how in recordings:
                     rec = Path(tmp) / f"{scene_name}{seed}{label}.mcap"
-                    write_scene_mcap(scene, rec, knock_camera=knock, knock_at=0.5)
+                    write_scene_mcap(scene, rec, knock_camera=knock, knock_at=0.5, **how)
                     began = time.perf_counter()
                     replay = replay_validate(rec, truth, windows=2)
                     correct = (not replay.moved) if knock is None else (list(replay.moved) == [knock])
