@@ -124,7 +124,7 @@ def refine(
     stage: Annotated[str, typer.Option(help="run every stage up to and including this one (ground, icp)")] = "icp",
     reference: Annotated[Optional[str], typer.Option(help="reference camera: every pose is relative to it and the icp stage keeps its yaw and position (the ground stage levels it like the others); default: the --init calibration's reference, else the first camera")] = None,
     init: Annotated[Optional[Path], typer.Option(help="calibration.json with initial poses (overrides the file's)")] = None,
-    start_from: Annotated[Optional[Path], typer.Option(help="calibration.json in the same world to start the registration from (e.g. an earlier refinement); the initial calibration (the file's poses or --init) still holds what the edges do not see, and the changes are counted from it")] = None,
+    start_from: Annotated[Optional[Path], typer.Option(help="calibration.json in the same world to start the registration from (e.g. an earlier refinement); the initial calibration (the file's poses or --init) still holds what the edges do not see, and the changes are counted from it; the reference keeps its yaw and position from this file")] = None,
     config: Annotated[Optional[Path], typer.Option(help="JSON file of stage parameters: {\"ground\": {...}, \"icp\": {...}}")] = None,
     icp_method: Annotated[Optional[IcpMethod], typer.Option(help="fine registration: point-to-plane (default) or GICP")] = None,
     icp_voxel_size: Annotated[Optional[float], typer.Option(help="finest ICP voxel size in metres")] = None,

@@ -184,8 +184,9 @@ def refine(
     defines its own without packaging them (they may not take an installed name).
     ``start_from`` (a calibration in the same world) is where the registration starts instead of the initial
     calibration (the file's poses or ``init``), which still sets the pose graph's prior on every camera's yaw
-    and horizontal position and what the report counts changes from: a run started from an earlier
-    refinement, or at the truth with the same prior as a run from the initial calibration.
+    and horizontal position and what the report counts changes from (the reference keeps its yaw and position
+    from ``start_from``, levelled): a run started from an earlier refinement, or at the truth with the same
+    prior as a run from the initial calibration.
     """
     dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):

@@ -97,7 +97,7 @@ def _moved_since_first(first: dict[str, FirstSeen], now, tol: Tolerances, refere
     The reference cannot move by construction (every pose is relative to it); it
     moved when the other cameras all turned or shifted the same way, by :func:`_common_turn` and :func:`_common_shift`.
     """
-    sigma, blind, checked = {}, {}, [n for n in now.refined if n in first and n not in now.unchecked]
+    sigma, blind, checked = {}, {}, [n for n in now.refined if n in first and n not in _not_compared(now)]
     for name in checked:
         sigma[name] = np.maximum(first[name].sigma, _sigma(now, name))
         blind[name] = first[name].unobserved | _unobserved(now, name)
@@ -212,7 +212,7 @@ def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.
     """The reference moved: the others' corrections against the calibration carry its move (and, for a far camera,
     its lever arm: 114 mm at 6 m for 1°), so each is judged on what is left with ``undo`` applied (in place)."""
     for name, entry in check.cameras.items():
-        if name == calibration.reference or name in check.unchecked or entry.get("holds") is None:
+        if name == calibration.reference or name in _not_compared(check) or entry.get("holds") is None:
             continue
         left = poses.motion(calibration.world_from_sensor[name], undo @ check.refined[name])
         entry["correction_without_reference_move"] = {"rotation_deg": round(left[0], 4), "translation_mm": round(left[1], 2)}
@@ -293,6 +293,12 @@ def _common_shift(change: dict[str, np.ndarray], limit: dict[str, np.ndarray], b
     return common if ratios[max(2, len(seen) - 1) - 1] > 1.0 else None
 
 
+def _not_compared(check) -> set[str]:
+    """The cameras of one window's check whose pose is no measure of a change: unchecked, or judged on their floor
+    alone (a camera pitched 0.6° at 320×180, its yaw σ 2°, had "changed by 0.78° / 111 mm" between clean windows)."""
+    return set(check.unchecked) | set(check.floor_only)
+
+
 def _sigma(check, name: str) -> np.ndarray:
     """A camera's reported σ per axis in one window's check (zeros where none was estimated)."""
     return np.asarray(check.cameras[name].get("sigma_axes") or np.zeros(6), dtype=float)
@@ -361,9 +367,9 @@ def replay_validate(
             if w not in warnings:
                 warnings.append(w)
         for name in v.refined:
-            if name not in v.unchecked and name not in first:
+            if name not in _not_compared(v) and name not in first:
                 first[name] = _first_seen(v, name, start)
-        snapshots[start] = {n: _first_seen(v, n, start) for n in v.refined if n not in v.unchecked}
+        snapshots[start] = {n: _first_seen(v, n, start) for n in v.refined if n not in _not_compared(v)}
         changes = _moved_since_first(first, v, tol, calibration.reference)
         undo = changes[calibration.reference].undo if calibration.reference in changes else None
         _judge_the_late(changes, first, snapshots, undos, v, tol, calibration.reference)
@@ -429,7 +435,8 @@ def replay_validate(
         if axes:
             blind[name] = sorted(axes, key=AXES.index)
     if not any(TIE in w for m in moved.values() for w in m["why"]):  # (a tie says so itself)
-        warnings += reference_warning(calibration.reference, [n for n in names if n != calibration.reference], moved, snapshot=False)
+        warnings += reference_warning(calibration.reference, [n for n in names if n != calibration.reference],
+                                      {n: m["why"] for n, m in moved.items()}, snapshot=False)
     # Up to when every camera was checked: the earliest of their last checked windows' middles.
     last_checked = [max(_middle(w) for w in results if _checked_in(w, n)) for n in names
                     if n not in unchecked and any(_checked_in(w, n) for w in results)]

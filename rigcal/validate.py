@@ -76,6 +76,9 @@ class Validation:
     warnings: list[str] = field(default_factory=list)
     refined: dict[str, np.ndarray] = field(default_factory=dict, repr=False)  # world_from_camera where the data puts it
     unchecked: list[str] = field(default_factory=list)  # cameras the data could not check (no floor, no neighbour…)
+    # A replay's window: cameras judged on their floor alone (the rest of their pose too loosely pinned down there),
+    # moved or not, whose pose is no measure of a change between windows.
+    floor_only: list[str] = field(default_factory=list)
 
     @property
     def holds(self) -> bool:
@@ -126,7 +129,7 @@ def validate(
     # A camera a stage could not calibrate was left where the calibration under test put it:
     # its zero correction is no evidence that it holds.
     failed = {n for r in result.reports for n in r.failed}
-    cameras, moved, unchecked = {}, [], []
+    cameras, moved, unchecked, floor_only = {}, [], [], []
     for name in result.rig.names:
         rotation_deg, translation_mm = result.correction(name)
         entry: dict[str, Any] = {
@@ -157,6 +160,8 @@ def validate(
         reasons = floor_reasons(entry, tol) if coarse and not snapshot else moved_reasons(entry, tol)
         entry["holds"] = not reasons
         entry["why"] = reasons
+        if reasons and coarse and not snapshot:
+            floor_only.append(name)
         if reasons:
             moved.append(name)
         elif name in failed or coarse:
@@ -164,7 +169,7 @@ def validate(
             entry["why"] = [coarse or f"could not be checked ({', '.join(result.flags.get(name, [])) or 'no usable data'})"]
             unchecked.append(name)
         elif snapshot and unc and (within := checked_to(entry, tol)):
-            entry["holds_within"] = {"rotation_deg": round(within[0], 3), "translation_mm": round(within[1], 1)}
+            entry["holds_within"] = {"rotation_deg": round(within[0], 2), "translation_mm": round(within[1])}
             entry["why"] = [f"holds to within {within[0]:.2f}° / {within[1]:.0f} mm, the data's 3σ (the tolerance is "
                             f"{tol.rotation_deg:g}° / {tol.translation_mm:g} mm): a move up to that would not show"]
         cameras[name] = entry
@@ -178,15 +183,18 @@ def validate(
     ]
     warnings = intrinsics_mismatch(calibration, dataset) + [w.message for w in result.warnings]
     if snapshot:  # (a replay says it of the whole recording)
-        warnings += reference_warning(calibration.reference, [n for n in cameras if n != calibration.reference], moved, snapshot=True)
-    return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked)
+        warnings += reference_warning(calibration.reference, [n for n in cameras if n != calibration.reference],
+                                      {n: cameras[n]["why"] for n in moved}, snapshot=True)
+    return Validation(cameras, pairs, moved, warnings, dict(result.rig.world_from_camera), unchecked, floor_only)
 
 
-def reference_warning(reference: str, others: list[str], moved, snapshot: bool) -> list[str]:
-    """What it means when every camera but the reference is named moved: every pose is relative to the reference,
-    so a move of the reference shows as all the others moving. One snapshot cannot tell the two apart, nor can
-    a replay with one camera besides the reference."""
-    if not others or not set(others) <= set(moved):
+def reference_warning(reference: str, others: list[str], moved: dict[str, list[str]], snapshot: bool) -> list[str]:
+    """What it means when every camera but the reference is named moved (``moved``: each one's reasons): every pose
+    is relative to the reference, so a move of the reference shows as all the others moving. One snapshot cannot
+    tell the two apart, nor can a replay with one camera besides the reference. Not where a camera was named for
+    its floor alone: each camera is levelled on its own floor, which the reference's move does not tilt."""
+    by_pose = [n for n, why in moved.items() if n == reference or not all(map(is_floor_reason, why))]
+    if not others or not set(others) <= set(by_pose):
         return []
     if reference in moved:
         return [f"every camera, the reference '{reference}' too, appears to have moved: is the calibration of this rig?"]
@@ -248,6 +256,11 @@ def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] 
     if translation_mm > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
         reasons.append(f"shifted by {translation_mm:.1f} mm")
     return reasons + floor_reasons(entry, tol)
+
+
+def is_floor_reason(reason: str) -> bool:
+    """Is this one of :func:`floor_reasons`' (the camera's own floor), not its pose against the others?"""
+    return reason.startswith("floor ")
 
 
 def floor_reasons(entry: dict, tol: Tolerances) -> list[str]:

@@ -40,8 +40,8 @@ def test_true_calibration_holds(files, tmp_path, capsys):
     assert beyond and "holds_within" not in doc["cameras"]["cam0"]
     for name in beyond:
         c = doc["cameras"][name]
-        assert c["holds"] is True and c["holds_within"]["translation_mm"] == pytest.approx(3 * c["sigma_translation_mm"], abs=0.1)
-        assert c["why"][0].startswith(f"holds to within {c['holds_within']['rotation_deg']:.2f}° / ")
+        assert c["holds"] is True and c["holds_within"]["translation_mm"] == pytest.approx(3 * c["sigma_translation_mm"], abs=0.5)
+        assert c["why"][0].startswith(f"holds to within {c['holds_within']['rotation_deg']:.2f}° / {c['holds_within']['translation_mm']:.0f} mm")
 
 
 def test_a_snapshot_with_every_camera_but_the_reference_moved_says_the_reference_may_have(files, tmp_path, capsys):
@@ -258,7 +258,7 @@ def test_a_change_along_what_a_camera_barely_sees_is_not_a_move():
         refined = {n: poses.make_pose(poses.so3_exp([0, np.radians(1.0), 0]) if n == turned else np.eye(3), [dx, 0, 0])
                    for n, dx in shifts.items()}
         cameras = {n: {"sigma_axes": [0.07, 0.37, 0.07, sigma_x.get(n, 10.0), 10.0, 10.0]} for n in shifts}
-        return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[])
+        return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[], floor_only=[])
 
     names = ["cam0", "cam1", "cam2", "cam3", "cam4", "cam5"]
     before = check(dict.fromkeys(names, 0.0), {})
@@ -280,7 +280,7 @@ def _turned(turns_deg: dict[str, float], unobserved: dict[str, list[str]] | None
 
     refined = {n: poses.make_pose(poses.so3_exp([0, np.radians(d), 0]), [0, 0, 0]) for n, d in turns_deg.items()}
     cameras = {n: {"sigma_axes": [0.07, sigma_ry, 0.07, 5.0, 5.0, 5.0], "unobserved": (unobserved or {}).get(n, [])} for n in turns_deg}
-    return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[])
+    return SimpleNamespace(refined=refined, cameras=cameras, unchecked=[], floor_only=[])
 
 
 def _moved(turns_deg, **kw) -> dict:
@@ -413,6 +413,30 @@ def test_a_replay_window_counts_the_floor_of_a_camera_otherwise_too_loosely_pinn
     assert all(w["cameras"][n]["holds"] is None for w in replay.windows for n in replay.unchecked)  # the others stay unchecked
 
 
+def test_a_camera_judged_on_its_floor_alone_is_not_judged_on_its_wandering_pose(tmp_path):
+    """Cameras judged on their floor alone in a replay window (320×180: their yaw's σ about 2°) are named for the
+    floor only: with the change rule on their wandering poses as well, cam1 pitched 0.6° in a clean recording had
+    "changed by 0.78° / 111 mm since 0.0 s". Three of them so named are no sign that the reference moved: each is
+    levelled on its own floor, which a move of the reference does not tilt."""
+    from rigcal.io.calibration import Calibration
+    from rigcal.replay import replay_validate
+
+    scene = generate(SynthConfig(scene="furnished", width=320, height=180, frames=6, seed=1))
+    rec = tmp_path / "clean.mcap"
+    write_scene_mcap(scene, rec)
+    for pitched in (["cam1"], ["cam1", "cam2", "cam3"]):
+        world_from_camera = dict(scene.truth.world_from_camera)
+        for name in pitched:
+            pose = world_from_camera[name]
+            world_from_camera[name] = poses.make_pose(poses.so3_exp([np.radians(0.6), 0.0, 0.0]) @ pose[:3, :3], pose[:3, 3])
+        replay = replay_validate(rec, Calibration(scene.truth.reference, world_from_camera), windows=3)
+        assert sorted(replay.moved) == pitched
+        for name, m in replay.moved.items():
+            assert all(w.startswith("floor tilted by 0.") for w in m["why"]), (name, m["why"])
+            assert m["between_s"][0] is None  # off from the first window, not moved during the recording
+        assert not any("more likely the reference" in w for w in replay.warnings)
+
+
 def test_a_two_camera_replay_says_it_cannot_tell_which_moved(tmp_path):
     """With one camera besides the reference, the one knocked is named and the warning says the data cannot tell it
     from the reference moving; it had said the reference more likely moved."""
@@ -467,7 +491,7 @@ def _moved_between(before: dict[str, np.ndarray], after: dict[str, np.ndarray]) 
     from rigcal.validate import Tolerances
 
     def check(refined):
-        return SimpleNamespace(refined=refined, unchecked=[],
+        return SimpleNamespace(refined=refined, unchecked=[], floor_only=[],
                                cameras={n: {"sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0]} for n in refined})
 
     first = {n: _first_seen(check(before), n, 0.0) for n in before}
@@ -541,7 +565,7 @@ def test_a_camera_first_checked_after_the_reference_moved_is_judged_on_its_own_c
     sigma = np.array([0.07, 0.2, 0.07, 10.0, 6.0, 10.0])
     first = {n: FirstSeen(before[n], 0.0, sigma) for n in ("cam0", "cam1", "cam2")}
     first["cam3"] = FirstSeen(after["cam3"], 0.4, sigma)  # seen first after the knock
-    now = SimpleNamespace(refined=after, unchecked=[], cameras={n: {"sigma_axes": list(sigma)} for n in centres})
+    now = SimpleNamespace(refined=after, unchecked=[], floor_only=[], cameras={n: {"sigma_axes": list(sigma)} for n in centres})
     assert [n for n, c in _moved_since_first(first, now, Tolerances(), "cam0").items() if c.moved] == ["cam0"]
 
 
@@ -583,7 +607,7 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
             entry["why"] = moved_reasons(entry, Tolerances())
             entry["holds"] = None if name in blind else not entry["why"]
             cameras[name] = entry
-        return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=sorted(blind), warnings=[], pairs=[])
+        return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=sorted(blind), floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
@@ -656,7 +680,7 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
         cameras = {n: {"correction_rotation_deg": 0.01, "correction_translation_mm": 0.5, "holds": True, "why": [],
                        "sigma_axes": [0.05] * 3 + [3.0] * 3, **({"unobserved": blind_in[k]} if n == "cam2" else {})}
                    for n in ("cam0", "cam1", "cam2")}
-        return SimpleNamespace(refined={n: np.eye(4) for n in cameras}, cameras=cameras, unchecked=[], warnings=[], pairs=[])
+        return SimpleNamespace(refined={n: np.eye(4) for n in cameras}, cameras=cameras, unchecked=[], floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
@@ -745,7 +769,7 @@ def test_a_camera_no_edge_ties_about_the_turn_does_not_make_the_reference_move_a
     after["cam3"] = before["cam3"]
 
     def check(refined):
-        return SimpleNamespace(refined=refined, unchecked=[], cameras={
+        return SimpleNamespace(refined=refined, unchecked=[], floor_only=[], cameras={
             n: {"sigma_axes": [0.07, 0.2, 0.07, 10.0, 6.0, 10.0], "unobserved": ["ry"] if n == "cam3" else []} for n in refined})
 
     first = {n: _first_seen(check(before), n, 0.0) for n in before}
