@@ -107,16 +107,7 @@ def load_config(path: str | Path | None) -> dict[str, dict]:
 def initial_rig(dataset: Dataset, init: Calibration | None, reference: str | None) -> Rig:
     """The rig to start from: the file's poses, overridden by ``--init``, with the chosen reference (if none is
     chosen, the reference ``--init`` names where the input has that camera, else the input's first camera)."""
-    rig = dataset.rig
-    if init is not None:
-        unknown = sorted(set(init.world_from_sensor) - set(rig.sensors))
-        if unknown and not set(init.world_from_sensor) & set(rig.sensors):
-            raise InputError(
-                f"names no camera of the input (it has {', '.join(unknown)}; the input has {', '.join(rig.names)})",
-                file=init.source,
-                field="sensors",
-            )
-        rig = rig.with_poses({n: p for n, p in init.world_from_sensor.items() if n in rig.sensors})
+    rig = dataset.rig if init is None else _with_poses_of(dataset.rig, init)
     has_pose = {n: dataset.has_initial_pose.get(n, True) or (init is not None and n in init.world_from_sensor) for n in rig.names}
     missing = [n for n, ok in has_pose.items() if not ok]
     if missing:
@@ -244,13 +235,16 @@ def refine(
 
 def _started_from(initial: Rig, start_from: Calibration | None) -> Rig:
     """The rig the registration starts from: ``initial`` with the poses ``start_from`` has (the others keep theirs)."""
-    if start_from is None:
-        return initial
-    known = {n: p for n, p in start_from.world_from_sensor.items() if n in initial.sensors}
+    return initial if start_from is None else _with_poses_of(initial, start_from)
+
+
+def _with_poses_of(rig: Rig, calibration: Calibration) -> Rig:
+    """``rig`` with the poses ``calibration`` has for its cameras; one that names none of them is refused."""
+    known = {n: p for n, p in calibration.world_from_sensor.items() if n in rig.sensors}
     if not known:
-        raise InputError(f"names no camera of the input (it has {', '.join(sorted(start_from.world_from_sensor))}; the input has "
-                         f"{', '.join(initial.names)})", file=start_from.source, field="sensors")
-    return initial.with_poses(known)
+        raise InputError(f"names no camera of the input (it has {', '.join(sorted(calibration.world_from_sensor)) or 'none'}; the input has "
+                         f"{', '.join(rig.names)})", file=calibration.source, field="sensors")
+    return rig.with_poses(known)
 
 
 def _check_depth(dataset: Dataset, reference: str, chosen: str | None) -> None:
