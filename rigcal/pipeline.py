@@ -185,7 +185,7 @@ def refine(
     if start_from is not None and not isinstance(start_from, Calibration):
         start_from = read_calibration(start_from)
     start = initial_rig(dataset, init, reference)
-    begin = _started_from(start, start_from)
+    begin = start if start_from is None else _with_poses_of(start, start_from)  # where the registration starts
     by_init = reference is None and _reference_of(init, dataset.rig)
     _check_depth(dataset, start.reference, chosen="--reference" if reference is not None else "--init" if by_init else None)
     stages = _with_stages(available_stages(), stages or {})
@@ -231,11 +231,6 @@ def refine(
         cache=ctx.cache,
         read_seconds=read_seconds,
     )
-
-
-def _started_from(initial: Rig, start_from: Calibration | None) -> Rig:
-    """The rig the registration starts from: ``initial`` with the poses ``start_from`` has (the others keep theirs)."""
-    return initial if start_from is None else _with_poses_of(initial, start_from)
 
 
 def _with_poses_of(rig: Rig, calibration: Calibration) -> Rig:

@@ -211,8 +211,9 @@ def _judge_the_late(changes: dict[str, Change], first: dict[str, FirstSeen], sna
 def _judge_without_the_reference_move(check, calibration: Calibration, undo: np.ndarray, tol: Tolerances) -> None:
     """The reference moved: the others' corrections against the calibration carry its move (and, for a far camera,
     its lever arm: 114 mm at 6 m for 1°), so each is judged on what is left with ``undo`` applied (in place)."""
+    loose = _not_compared(check)
     for name, entry in check.cameras.items():
-        if name == calibration.reference or name in _not_compared(check) or entry.get("holds") is None:
+        if name == calibration.reference or name in loose or entry.get("holds") is None:
             continue
         left = poses.motion(calibration.world_from_sensor[name], undo @ check.refined[name])
         entry["correction_without_reference_move"] = {"rotation_deg": round(left[0], 4), "translation_mm": round(left[1], 2)}
@@ -366,10 +367,11 @@ def replay_validate(
         for w in dataset.warnings + v.warnings:
             if w not in warnings:
                 warnings.append(w)
-        for name in v.refined:
-            if name not in _not_compared(v) and name not in first:
+        compared = [n for n in v.refined if n not in _not_compared(v)]
+        for name in compared:
+            if name not in first:
                 first[name] = _first_seen(v, name, start)
-        snapshots[start] = {n: _first_seen(v, n, start) for n in v.refined if n not in _not_compared(v)}
+        snapshots[start] = {n: _first_seen(v, n, start) for n in compared}
         changes = _moved_since_first(first, v, tol, calibration.reference)
         undo = changes[calibration.reference].undo if calibration.reference in changes else None
         _judge_the_late(changes, first, snapshots, undos, v, tol, calibration.reference)

@@ -157,10 +157,11 @@ def validate(
         # windows wander more than a knock moves it (320×180, a clean recording: "rotated by 4.82°" at 3.03 σ).
         # Its floor still counts: the ground stage measures tilt and height outright, however loose the rest (a
         # camera pitched 2°, its floor tilted 2.05° at σ 0.07°, was "too loosely pinned down" by its yaw's σ 2.95°).
-        reasons = floor_reasons(entry, tol) if coarse and not snapshot else moved_reasons(entry, tol)
+        floor_alone = bool(coarse) and not snapshot
+        reasons = floor_reasons(entry, tol) if floor_alone else moved_reasons(entry, tol)
         entry["holds"] = not reasons
         entry["why"] = reasons
-        if reasons and coarse and not snapshot:
+        if reasons and floor_alone:
             floor_only.append(name)
         if reasons:
             moved.append(name)
@@ -249,13 +250,20 @@ def moved_reasons(entry: dict, tol: Tolerances, correction: tuple[float, float] 
     """Why a camera's figures (a ``validation.json`` camera entry) say it moved; ``correction`` (degrees, mm) in
     place of the entry's own."""
     rotation_deg, translation_mm = correction or (entry["correction_rotation_deg"], entry["correction_translation_mm"])
+    max_rotation, max_translation = move_limits(entry, tol)
     reasons = []
-    # What the data cannot pin down (the solved graph's 3σ) is no evidence of a move.
-    if rotation_deg > max(tol.rotation_deg, 3 * entry.get("sigma_rotation_deg", 0.0)):
+    if rotation_deg > max_rotation:
         reasons.append(f"rotated by {rotation_deg:.2f}°")
-    if translation_mm > max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)):
+    if translation_mm > max_translation:
         reasons.append(f"shifted by {translation_mm:.1f} mm")
     return reasons + floor_reasons(entry, tol)
+
+
+def move_limits(entry: dict, tol: Tolerances) -> tuple[float, float]:
+    """The largest correction (degrees, mm) that is no move: the tolerance, or what the data cannot pin down
+    (the solved graph's 3σ), whichever is larger."""
+    return (max(tol.rotation_deg, 3 * entry.get("sigma_rotation_deg", 0.0)),
+            max(tol.translation_mm, 3 * entry.get("sigma_translation_mm", 0.0)))
 
 
 def is_floor_reason(reason: str) -> bool:
@@ -274,9 +282,8 @@ def floor_reasons(entry: dict, tol: Tolerances) -> list[str]:
 
 
 def checked_to(entry: dict, tol: Tolerances) -> tuple[float, float] | None:
-    """The smallest correction (degrees, mm) a snapshot calls a move of a camera, where its 3σ makes that more than
-    the tolerance (None where the tolerance is): :func:`moved_reasons` excuses a correction up to 3σ."""
-    within = (max(tol.rotation_deg, 3 * entry["sigma_rotation_deg"]), max(tol.translation_mm, 3 * entry["sigma_translation_mm"]))
+    """:func:`move_limits` where the data's 3σ makes them more than the tolerance, else None."""
+    within = move_limits(entry, tol)
     return within if within[0] > tol.rotation_deg or within[1] > tol.translation_mm else None
 
 
