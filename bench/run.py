@@ -53,6 +53,7 @@ class Case:
     recipe: bool = False
     real: str | None = None  # name of a real data set
     stated: bool = False  # tell rigcal the initial calibration's accuracy (--initial-rotation/--initial-translation)
+    marker_yaw: float = 0.0  # the initial calibration's world turned about +Y against the walls (synth --marker-yaw)
     group: str = "accuracy"
     results: dict = field(default_factory=dict)
 
@@ -91,6 +92,10 @@ def accuracy_cases(quick: bool) -> list[Case]:
             Case("furnished, realistic, 1°/2.5 cm, accuracy stated", from_truth=True, stated=True),
             Case("bare room, realistic, 1°/2.5 cm, accuracy stated", scene="bare", from_truth=True, stated=True),
             Case("corridor (6 cameras), realistic, 1°/2.5 cm, accuracy stated", scene="corridor", from_truth=True, stated=True),
+            # The synthetic walls run along the world axes, as the voxel and overlap grids do; a marker board laid
+            # at an angle to the walls turns the world against them, as in most real rooms.
+            *(Case(f"{label}, realistic, 1°/2.5 cm, marker world turned 30°", scene=scene, marker_yaw=30.0)
+              for scene, label in (("furnished", "furnished"), ("bare", "bare room"), ("corridor", "corridor (6 cameras)"))),
         ]
     return cases
 
@@ -177,6 +182,8 @@ def prepare(case: Case, workdir: Path, realdata: Path | None) -> dict[str, Path]
     cmd = RIGCAL + ["synth", str(workdir), "--scene", case.scene, "--noise", case.noise, "--seed", str(case.seed),
                     "--frames", str(case.frames), "--width", str(case.width), "--height", str(case.height),
                     "--init-rotation", str(case.init_rotation), "--init-translation", str(case.init_translation)]
+    if case.marker_yaw:
+        cmd += ["--marker-yaw", str(case.marker_yaw)]
     if case.cameras:
         cmd += ["--cameras", str(case.cameras)]
     subprocess.run(cmd, check=True, capture_output=True)
@@ -513,6 +520,7 @@ def render_levelling(synthetic: list[Case]) -> list[str]:
 def _find(cases: list[Case], **attrs) -> Case | None:
     """The accuracy case with these attributes that ran (None if it did not); at the default accuracy unless told."""
     attrs.setdefault("stated", False)
+    attrs.setdefault("marker_yaw", 0.0)
     for c in cases:
         if c.group == "accuracy" and all(getattr(c, k) == v for k, v in attrs.items()) and "translation_mm" in c.results.get("rigcal", {}):
             return c
@@ -553,14 +561,21 @@ def render_targets(cases: list[Case]) -> list[str]:
         height = max(c.results["rigcal"]["height_mm"] for c in free)
         add("noise-free: 0.005° / 1 mm relative, 0.005° gravity, 0.5 mm height", f"{rot:.4f}° / {trans:.2f} mm, {grav:.4f}°, {height:.2f} mm",
             rot <= 0.005 and trans <= 1.0 and grav <= 0.005 and height <= 0.5)
+
+    def realistic(label: str, r: dict) -> None:
+        add(f"{label}: 0.05° / 6 mm relative, 0.05° gravity, 3 mm height",
+            f"{r['rotation_deg']:.3f}° / {r['translation_mm']:.1f} mm, {r['gravity_deg']:.3f}°, {r['height_mm']:.1f} mm",
+            r["rotation_deg"] <= 0.05 and r["translation_mm"] <= 6 and r["gravity_deg"] <= 0.05 and r["height_mm"] <= 3)
+
     for scene in ("furnished", "bare", "corridor"):
         one = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
         three = _find(cases, scene=scene, noise="realistic", init_rotation=3.0, method="point_to_plane", seed=1)
+        turned = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1, marker_yaw=30.0)
         if one:
             r = one.results["rigcal"]
-            add(f"{scene}, realistic: 0.05° / 6 mm relative, 0.05° gravity, 3 mm height",
-                f"{r['rotation_deg']:.3f}° / {r['translation_mm']:.1f} mm, {r['gravity_deg']:.3f}°, {r['height_mm']:.1f} mm",
-                r["rotation_deg"] <= 0.05 and r["translation_mm"] <= 6 and r["gravity_deg"] <= 0.05 and r["height_mm"] <= 3)
+            realistic(f"{scene}, realistic", r)
+            if turned:
+                realistic(f"{scene}, realistic, marker world turned 30°", turned.results["rigcal"])
             truth = one.results.get("from_truth")
             for label, case in (("1°/2.5 cm", one), ("3°/10 cm", three)):
                 if truth and case:  # same data: the scene's noise does not depend on the initial error

@@ -482,6 +482,8 @@ def synth(
     height: Annotated[Optional[int], typer.Option(help="image height")] = None,
     init_rotation: Annotated[float, typer.Option(help="initial rotation error per camera, degrees")] = 1.0,
     init_translation: Annotated[float, typer.Option(help="initial translation error per camera, metres")] = 0.025,
+    marker_yaw: Annotated[float, typer.Option(
+        help="turn the initial calibration's (marker) world about +Y by this many degrees against the room's walls")] = 0.0,
     format: Annotated[OutputFormat, typer.Option("--format", help="hdf5 depth file or ROS 2 MCAP recording")] = OutputFormat.hdf5,
     dialect: Annotated[str, typer.Option(help="MCAP: ros2 (sensor_msgs, tf2_msgs) or foxglove (protobuf schemas)")] = "ros2",
     knock_camera: Annotated[Optional[str], typer.Option(help="MCAP: knock this camera part-way through the recording")] = None,
@@ -518,6 +520,7 @@ def synth(
             height=height or round(width * 9 / 16),
             init_rotation_deg=init_rotation,
             init_translation_m=init_translation,
+            marker_yaw_deg=marker_yaw,
         )
     except pydantic.ValidationError as exc:
         raise InputError.from_validation(exc) from None

@@ -1130,6 +1130,20 @@ def test_a_rig_in_map_coordinates_calibrates_as_at_the_origin(noise_free_small, 
     assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5, worst
 
 
+def test_a_marker_world_turned_against_the_walls_calibrates_as_a_square_one():
+    """The synthetic rooms' walls run along the world axes, and so do the voxel grid and the overlap grid; a
+    marker board laid at 30° to the walls turns the initial calibration's world against both. Realistic
+    640×360 furnished room from 1°/2.5 cm: within test_stage_realistic_noise_converges's tolerance (measured
+    here 0.103° / 20.2 mm; square 0.096° / 18.8 mm, turned 45° 0.112° / 20.7 mm)."""
+    scene, ctx = _scene(scene="furnished", width=640, height=360, frames=4, marker_yaw_deg=30.0)
+    assert poses.rotation_angle_deg(np.array(scene.meta["marker_from_world"])[:3, :3]) > 29.0
+    report = IcpStage().run(ctx, IcpConfig())
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < 0.15 and worst.translation_mm < 28.0, worst
+    assert worst.gravity_deg < 0.15 and worst.height_mm < 5.0, worst
+    assert report.summary["graph_converged"] and not report.summary["pairs_rejected"]
+
+
 @pytest.mark.parametrize("offset", [0.0, 6.0e4, 5.4e6])
 def test_voxel_keys_tell_every_cell_apart_far_from_the_origin(offset):
     """They once packed absolute cell indices in 21 bits: beyond about 42 km at 4 cm the z index ran into

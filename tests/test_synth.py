@@ -182,6 +182,20 @@ def test_initial_poses_are_marker_world_times_truth_times_perturbation():
         assert scene.meta["perturbation"][name]["rotation_deg"] == pytest.approx(poses.rotation_angle_deg(delta[:3, :3]), abs=1e-5)
 
 
+def test_a_turned_marker_world_turns_only_the_initial_calibration():
+    """``marker_yaw_deg`` lays the marker board at an angle to the walls: the initial calibration turns about
+    +Y by exactly that, with the same errors; the truth and the depth do not change."""
+    square = generate(frames=1, noise="none", seed=4, **SMALL)
+    turned = generate(frames=1, noise="none", seed=4, marker_yaw_deg=30.0, **SMALL)
+    turn = poses.make_pose(poses.so3_exp(poses.UP * np.radians(30.0)), np.zeros(3))
+    for name in square.truth.names:
+        np.testing.assert_allclose(turned.initial.world_from_camera[name], turn @ square.initial.world_from_camera[name], atol=1e-12)
+        np.testing.assert_array_equal(turned.truth.world_from_camera[name], square.truth.world_from_camera[name])
+        np.testing.assert_array_equal(turned.observations[name].depth, square.observations[name].depth)
+    with pytest.raises(pydantic.ValidationError):
+        SynthConfig(marker_yaw_deg=float("nan"))
+
+
 def test_initial_errors_have_the_expected_size():
     scene = generate(frames=1, noise="none", seed=2, **SMALL)  # 1°, 25 mm, 0.3° marker tilt
     errors = evaluate.camera_errors(scene.initial, scene.truth)

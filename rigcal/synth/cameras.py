@@ -115,8 +115,10 @@ def perturbation(rotation_deg: float, translation_m: float, rng: np.random.Gener
     return poses.make_pose(rot, _unit(rng) * _magnitude(translation_m, rng))
 
 
-def marker_from_world(tilt_deg: float, rng: np.random.Generator, offset_sigma_m: float = 0.02) -> np.ndarray:
-    """The ArUco world relative to the true one: tilted about a random horizontal axis, offset a few cm."""
+def marker_from_world(tilt_deg: float, rng: np.random.Generator, offset_sigma_m: float = 0.02, yaw_deg: float = 0.0) -> np.ndarray:
+    """The ArUco world relative to the true one: tilted about a random horizontal axis, offset a few cm, and
+    turned by ``yaw_deg`` about +Y (a marker board laid at an angle to the walls; 0: square to them)."""
     phi = rng.uniform(0.0, 2.0 * np.pi)
     axis = np.array([np.cos(phi), 0.0, np.sin(phi)])
-    return poses.make_pose(poses.so3_exp(axis * np.radians(tilt_deg)), rng.normal(0.0, offset_sigma_m, 3))
+    tilted = poses.make_pose(poses.so3_exp(axis * np.radians(tilt_deg)), rng.normal(0.0, offset_sigma_m, 3))
+    return poses.make_pose(poses.so3_exp(poses.UP * np.radians(yaw_deg)), np.zeros(3)) @ tilted

@@ -47,6 +47,7 @@ class SynthConfig(BaseModel):
     init_rotation_deg: float = Field(1.0, ge=0)
     init_translation_m: float = Field(0.025, ge=0)
     marker_tilt_deg: float = Field(0.3, ge=0)
+    marker_yaw_deg: float = Field(0.0, ge=-360, le=360)  # the marker world turned about +Y against the room's walls
 
     @field_validator("scene")
     @classmethod
@@ -124,7 +125,7 @@ def generate(
     true_poses = {**mounted, **{n: np.asarray(p, dtype=float) for n, p in (true_poses or {}).items()}}
     truth = Rig(sensors, true_poses, names[0])
 
-    marker_from_world = cameras.marker_from_world(config.marker_tilt_deg, _rng(seed, 3))
+    marker_from_world = cameras.marker_from_world(config.marker_tilt_deg, _rng(seed, 3), yaw_deg=config.marker_yaw_deg)
     perturb = {
         name: cameras.perturbation(config.init_rotation_deg, config.init_translation_m, _rng(seed, 4, k))
         for k, name in enumerate(names)
