@@ -48,6 +48,8 @@ class RefineResult:
     cache: dict[str, Any] = field(default_factory=dict, repr=False)
     version: str = __version__
     read_seconds: float = 0.0  # reading the input (0 when refine() was given a Dataset)
+    init_source: Path | str | None = None  # the --init calibration's file (None: none, or one given as an object)
+    start_source: Path | str | None = None  # the --start-from calibration's file
 
     @property
     def stages(self) -> list[str]:
@@ -177,17 +179,23 @@ def refine(
     calibration (the file's poses or ``init``), which still sets the pose graph's prior on every camera's yaw
     and horizontal position and what the report counts changes from (the reference keeps its yaw and position
     from ``start_from``, levelled): a run started from an earlier refinement, or at the truth with the same
-    prior as a run from the initial calibration.
+    prior as a run from the initial calibration. Without ``reference`` or a reference named by ``init``, the
+    reference ``start_from`` names is kept. A camera no edge ties stays at its initial calibration, and the ICP
+    stage refuses a start further from it than a refinement can move a camera (another world frame).
     """
     dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     if start_from is not None and not isinstance(start_from, Calibration):
         start_from = read_calibration(start_from)
+    by_init = reference is None and _reference_of(init, dataset.rig)
+    by_start = reference is None and not by_init and _reference_of(start_from, dataset.rig)
+    if by_start:  # a run from an earlier refinement keeps its rig frame, as with --init
+        reference = start_from.reference
     start = initial_rig(dataset, init, reference)
     begin = start if start_from is None else _with_poses_of(start, start_from)  # where the registration starts
-    by_init = reference is None and _reference_of(init, dataset.rig)
-    _check_depth(dataset, start.reference, chosen="--reference" if reference is not None else "--init" if by_init else None)
+    chosen = "--init" if by_init else "--start-from" if by_start else "--reference" if reference is not None else None
+    _check_depth(dataset, start.reference, chosen=chosen)
     stages = _with_stages(available_stages(), stages or {})
     try:
         chain = stage_chain(stage, stages)
@@ -195,7 +203,8 @@ def refine(
         raise InputError(str(exc.args[0]), field="--stage") from None
     configs = stage_configs(chain, stages, config or {}, config_source)
 
-    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None)
+    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None,
+                       start_source=None if start_from is None or start_from.source is None else str(start_from.source))
     conventions = initial_pose_warnings(dataset, start.world_from_camera, init)
     if start_from is not None:
         conventions += convention_warnings({n: p for n, p in begin.world_from_camera.items() if n in start_from.world_from_sensor},
@@ -206,6 +215,9 @@ def refine(
     if init is not None and (own := [n for n in start.names if n not in init.world_from_sensor]):
         ctx.warn("input", f"{init.source or 'the initial calibration'} has no pose for camera(s) {', '.join(own)}: they start "
                  "from the input's own poses, which must be in the same world frame as the others'", *own)
+    if start_from is not None and (own := [n for n in start.names if n not in start_from.world_from_sensor]):
+        ctx.warn("input", f"{start_from.source or 'the starting calibration'} has no pose for camera(s) {', '.join(own)}: "
+                 "they start from the initial calibration", *own)
     reports = []
     for name in chain:
         ctx.progress(f"stage {name}: {stages[name].summary}")
@@ -230,6 +242,8 @@ def refine(
         dataset=dataset,
         cache=ctx.cache,
         read_seconds=read_seconds,
+        init_source=None if init is None else init.source,
+        start_source=None if start_from is None else start_from.source,
     )
 
 
@@ -250,7 +264,8 @@ def _check_depth(dataset: Dataset, reference: str, chosen: str | None) -> None:
     if len(blind) == len(dataset.observations):
         raise CalibrationError(f"no camera has valid depth ({', '.join(blind)}): nothing to calibrate")
     if reference in blind:
-        lead = {"--reference": "choose", "--init": "it is the --init calibration's reference: choose"}.get(
+        lead = {"--reference": "choose", "--init": "it is the --init calibration's reference: choose",
+                "--start-from": "it is the --start-from calibration's reference: choose"}.get(
             chosen, "the first camera is the default: choose")
         others = ", ".join(n for n in dataset.rig.names if n not in blind)
         raise InputError(

@@ -223,6 +223,16 @@ def _what_became_of(result, name: str) -> str:
     return f"{name} ({flags + ', ' if flags else ''}{moved})"
 
 
+def _started(result) -> str:
+    """The calibration files the run took its initial poses from and started from, for the subtitle."""
+    out = ""
+    if result.init_source is not None:
+        out += f" · initial poses from {_e(result.init_source)}"
+    if result.start_source is not None:
+        out += f" · started from {_e(result.start_source)} (each stage's own figures count from there)"
+    return out
+
+
 def render_report(result) -> str:
     failed = sorted({n for r in result.reports for n in r.failed})
     partial = sorted(n for n, flags in result.flags.items() if flags and n not in failed)
@@ -284,7 +294,7 @@ def render_report(result) -> str:
     params = json.dumps({r.name: r.config for r in result.reports}, indent=2)
     return f"""<!doctype html><html><head><meta charset='utf-8'><title>rigcal report</title><style>{CSS}</style></head><body>
 <h1>rigcal calibration report</h1>
-<p class='sub'>input {_e(result.source)} · stages {_e(' → '.join(result.stages))} · reference camera {_e(result.rig.reference)} · rigcal {_e(result.version)}</p>
+<p class='sub'>input {_e(result.source)}{_started(result)} · stages {_e(' → '.join(result.stages))} · reference camera {_e(result.rig.reference)} · rigcal {_e(result.version)}</p>
 <h2>Verdict</h2>{verdict}
 <h2>Warnings</h2>{warnings}
 <h2>Cameras</h2><p>Corrections are from the initial pose to the refined pose, in the world frame (+Y up, floor at y = 0).</p>{cameras}

@@ -65,7 +65,7 @@ class StageContext:
     clouds) so that no stage recomputes what another already has.
 
     ``initial`` is the initial calibration when the run starts elsewhere
-    (``refine(start_from=...)``), None when it starts there. A stage that
+    (``refine(start_from=...)``, read from ``start_source``), None when it starts there. A stage that
     measures part of a pose outright (the ground stage: pitch, roll, height)
     corrects it in ``initial`` too; what is left of it is what priors on the
     rest hold the cameras to (the ICP stage's pose graph: yaw and horizontal
@@ -73,10 +73,11 @@ class StageContext:
     """
 
     def __init__(self, dataset: Dataset, rig: Rig | None = None, progress: Callable[[str], None] | None = None,
-                 initial: Rig | None = None):
+                 initial: Rig | None = None, start_source: str | None = None):
         self.dataset = dataset
         self.rig = rig or dataset.rig
         self.initial = initial
+        self.start_source = start_source
         self.cache: dict[str, Any] = {}
         self.warnings: list[Warning_] = []
         self.uncertainty: dict[str, dict[str, list[float]]] = {}

@@ -92,6 +92,52 @@ def test_a_start_naming_no_camera_of_the_input_is_refused(scene_dir, tmp_path, c
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("turn_deg, shift_m", [(90.0, 0.0), (0.0, 5.0)])
+def test_a_start_in_another_world_frame_is_refused(scene_dir, tmp_path, capsys, turn_deg, shift_m):
+    """A start turned 90° or shifted 5 m was refined into its own world with exit 0 and no word (the relative
+    poses fine, every world pose and the reported corrections 90° / 5 m off)."""
+    a = np.radians(turn_deg)
+    world = np.array([[np.cos(a), 0, np.sin(a), shift_m], [0, 1, 0, 0], [-np.sin(a), 0, np.cos(a), 0], [0, 0, 0, 1]])
+    doc = json.loads((scene_dir / "truth.json").read_text())
+    for sensor in doc["sensors"].values():
+        sensor["world_from_sensor"] = (world @ np.array(sensor["world_from_sensor"])).tolist()
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(doc))
+    assert main(["refine", str(scene_dir / "scene.h5"), "--start-from", str(other), "-o", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{other}: camera 'cam0': world_from_sensor: is " in err and "another world frame" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_started_from_an_earlier_one_keeps_its_reference_and_says_where_it_started(scene_dir, tmp_path, capsys):
+    first, second = tmp_path / "first", tmp_path / "second"
+    assert main(["refine", str(scene_dir / "scene.h5"), "--stage", "ground", "--reference", "cam2", "-o", str(first), "-q"]) == 0
+    start = first / "calibration.json"
+    assert main(["refine", str(scene_dir / "scene.h5"), "--stage", "ground", "--start-from", str(start), "-o", str(second), "-q"]) == 0
+    doc = json.loads((second / "calibration.json").read_text())
+    assert doc["reference"] == "cam2" and doc["start_from"] == str(start) and "init" not in doc
+    assert f"started from {start}" in (second / "report.html").read_text()
+
+
+def test_a_camera_no_edge_ties_stays_at_its_initial_calibration_in_a_run_started_elsewhere(scene_dir, tmp_path, capsys):
+    """What no edge sees stays where the initial calibration put it, as the prior holds it: a camera with no
+    depth came out at its pose in the start file (here the truth), 'moved by 2.18° / 81 mm'."""
+    import h5py
+
+    blind = tmp_path / "blind.h5"
+    blind.write_bytes((scene_dir / "scene.h5").read_bytes())
+    with h5py.File(blind, "r+") as f:
+        f["cameras/cam3/pooled_depth"][...] = 0.0
+        f["cameras/cam3/raw_frames/depth_map"][...] = 0.0
+    out = tmp_path / "out"
+    assert main(["refine", str(blind), "--start-from", str(scene_dir / "truth.json"), "-o", str(out), "-q"]) == 0
+    doc = json.loads((out / "calibration.json").read_text())
+    initial = read_depth_file(blind).rig.world_from_camera["cam3"]
+    np.testing.assert_allclose(np.array(doc["sensors"]["cam3"]["world_from_sensor"]), initial, atol=1e-9)
+    assert doc["sensors"]["cam3"]["correction"] == {"rotation_deg": 0.0, "translation_mm": 0.0}
+    assert any("cam3" in w["message"] and "left at its initial calibration" in w["message"] for w in doc["warnings"])
+
+
 def test_refine_does_not_load_open3d(scene_dir, tmp_path):
     """Open3D's import alone takes 0.4-2.4 s on the 2-core machine, a tenth of a 4-camera run or more:
     ``rigcal refine`` (every stage and the report) must not need it."""

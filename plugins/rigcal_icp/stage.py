@@ -16,6 +16,7 @@ from typing import ClassVar
 import numpy as np
 
 from rigcal import poses
+from rigcal.errors import InputError
 from rigcal.stages import StageContext, StageReport
 from rigcal.unproject import ZED_BASELINE_M, CameraPoints, UnprojectConfig, unproject
 
@@ -23,7 +24,7 @@ from . import posegraph
 from .band import CameraBand, band_at, camera_band
 from .coarse import coarse_inputs
 from .config import IcpConfig
-from .edge import PairInputs, PairOutcome, register_pair
+from .edge import PairInputs, PairOutcome, motion_bound, register_pair
 from .fine import Level
 from .information import AXES
 from .overlap import Components, Pair, Skipped, overlap_pairs, partners
@@ -50,6 +51,33 @@ def in_parallel(fn, items: list) -> list:
         return list(pool.map(fn, items))
 
 
+def left_as(ctx: StageContext) -> str:
+    """Where a camera the stage cannot calibrate is left: as the ground stage put it; in a run started elsewhere,
+    at its initial calibration (levelled where the ground stage could), where the pose graph's prior holds what
+    no edge sees."""
+    if ctx.initial is None:
+        return "it was left as the ground stage put it"
+    return "it was left at its initial calibration (levelled, where the ground stage could level it)"
+
+
+def _check_start(ctx: StageContext, config: IcpConfig) -> None:
+    """A run started elsewhere must start in the initial calibration's world: each camera within what a refinement
+    of it can move a camera (:func:`motion_bound`, the reference's lever arm included), both levelled. A start in
+    another world frame (turned, or shifted by metres) was refined into that world without a word."""
+    ref = ctx.initial.world_from_camera[ctx.rig.reference][:3, 3]
+    for name in ctx.rig.names:
+        start, initial = ctx.rig.world_from_camera[name], ctx.initial.world_from_camera[name]
+        rot_deg, moved_mm = poses.motion(initial, start)
+        max_rot, max_disp = motion_bound(config, initial[:3, 3], ref)
+        if rot_deg > max_rot or moved_mm > 1000.0 * max_disp:
+            raise InputError(
+                f"is {rot_deg:.1f}° / {moved_mm:.0f} mm from the initial calibration, more than the {max_rot:.1f}° / "
+                f"{1000 * max_disp:.0f} mm a refinement of it can move this camera (--initial-rotation, --initial-translation): "
+                "a calibration in another world frame?",
+                file=ctx.start_source or "the starting calibration", camera=name, field="world_from_sensor",
+            )
+
+
 class IcpStage:
     """Register overlapping cameras on the near-floor band and solve one pose graph."""
 
@@ -65,6 +93,8 @@ class IcpStage:
         started = time.perf_counter()
         config = config if isinstance(config, IcpConfig) else IcpConfig.model_validate(config or {})
         report = StageReport(self.name, config=config.model_dump())
+        if ctx.initial is not None:
+            _check_start(ctx, config)
 
         ctx.progress("icp: near-floor bands")
         bands = self._bands(ctx, config, report)
@@ -124,6 +154,9 @@ class IcpStage:
                 o.pair.target,
             )
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
+        if ctx.initial is not None:  # started elsewhere: what no edge ties stays where the prior holds it
+            for name in report.failed:
+                ctx.set_pose(name, ctx.initial.world_from_camera[name])
         self._report_edges(report, outcomes, accepted, result, skipped)
         refined = [n for n in result.solved if report.cameras.get(n, {}).get("status") == "refined"]  # (not one tied on no axis)
         report.summary = {
@@ -272,7 +305,7 @@ class IcpStage:
                 ctx.warn(
                     STAGE,
                     f"camera '{name}' has only {len(finest)} usable points in the near-floor band "
-                    f"(need {config.band.min_points}); it was left as the ground stage put it",
+                    f"(need {config.band.min_points}); {left_as(ctx)}",
                     name,
                 )
                 ctx.flag(name, "icp_no_band")
@@ -295,7 +328,7 @@ class IcpStage:
             if not others:
                 ctx.warn(
                     STAGE,
-                    f"camera '{name}' shares no near-floor area with any other camera; it was left as the ground stage put it",
+                    f"camera '{name}' shares no near-floor area with any other camera; {left_as(ctx)}",
                     name,
                 )
                 ctx.flag(name, "icp_no_overlap")
@@ -322,7 +355,7 @@ class IcpStage:
                 ctx.warn(
                     STAGE,
                     f"camera '{name}': the accepted edges tie it to the reference '{ref}' on no axis (every std beyond "
-                    f"{g.observed_max_rotation_deg:g}° / {g.observed_max_translation_mm:g} mm); it was left as the ground stage put it",
+                    f"{g.observed_max_rotation_deg:g}° / {g.observed_max_translation_mm:g} mm); {left_as(ctx)}",
                     name,
                 )
                 continue
@@ -370,8 +403,7 @@ class IcpStage:
             report.cameras[name]["status"] = "unconnected"
             ctx.warn(
                 STAGE,
-                f"camera '{name}' is not connected to the reference '{ref}' through accepted edges; "
-                "it was left as the ground stage put it",
+                f"camera '{name}' is not connected to the reference '{ref}' through accepted edges; {left_as(ctx)}",
                 name,
             )
         for name, entry in report.cameras.items():

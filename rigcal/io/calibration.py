@@ -134,6 +134,7 @@ def calibration_document(result) -> dict[str, Any]:
         "reference": rig.reference,
         "world": WORLD_CONVENTION,
         "input": str(result.source),
+        **_started(result),
         "sensors": sensors,
         "stages": [
             {
@@ -150,6 +151,12 @@ def calibration_document(result) -> dict[str, Any]:
         "warnings": [w.to_json() for w in result.warnings],
         "timing": _timing(result),
     }
+
+
+def _started(result) -> dict[str, str]:
+    """The calibration files the run took its initial poses from (``init``) and started from (``start_from``), if any."""
+    files = {"init": result.init_source, "start_from": result.start_source}
+    return {key: str(path) for key, path in files.items() if path is not None}
 
 
 def _timing(result) -> dict[str, float]:
