@@ -117,6 +117,13 @@ def test_a_run_started_from_an_earlier_one_keeps_its_reference_and_says_where_it
     doc = json.loads((second / "calibration.json").read_text())
     assert doc["reference"] == "cam2" and doc["start_from"] == str(start) and "init" not in doc
     assert f"started from {start}" in (second / "report.html").read_text()
+    partial = tmp_path / "partial.json"  # a start without cam3: it starts from the initial calibration, and is told so
+    started = json.loads(start.read_text())
+    del started["sensors"]["cam3"]
+    partial.write_text(json.dumps(started))
+    assert main(["refine", str(scene_dir / "scene.h5"), "--stage", "ground", "--start-from", str(partial), "-o", str(tmp_path / "third"), "-q"]) == 0
+    warnings = json.loads((tmp_path / "third" / "calibration.json").read_text())["warnings"]
+    assert any(f"{partial} has no pose for camera(s) cam3" in w["message"] for w in warnings)
 
 
 def test_a_camera_no_edge_ties_stays_at_its_initial_calibration_in_a_run_started_elsewhere(scene_dir, tmp_path, capsys):
