@@ -203,8 +203,8 @@ def refine(
         raise InputError(str(exc.args[0]), field="--stage") from None
     configs = stage_configs(chain, stages, config or {}, config_source)
 
-    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None,
-                       start_source=None if start_from is None or start_from.source is None else str(start_from.source))
+    start_file = None if start_from is None else start_from.source
+    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None, start_source=start_file)
     conventions = initial_pose_warnings(dataset, start.world_from_camera, init)
     if start_from is not None:
         conventions += convention_warnings({n: p for n, p in begin.world_from_camera.items() if n in start_from.world_from_sensor},
@@ -243,7 +243,7 @@ def refine(
         cache=ctx.cache,
         read_seconds=read_seconds,
         init_source=None if init is None else init.source,
-        start_source=None if start_from is None else start_from.source,
+        start_source=start_file,
     )
 
 

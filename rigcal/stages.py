@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
@@ -73,7 +74,7 @@ class StageContext:
     """
 
     def __init__(self, dataset: Dataset, rig: Rig | None = None, progress: Callable[[str], None] | None = None,
-                 initial: Rig | None = None, start_source: str | None = None):
+                 initial: Rig | None = None, start_source: str | Path | None = None):
         self.dataset = dataset
         self.rig = rig or dataset.rig
         self.initial = initial
