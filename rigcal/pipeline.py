@@ -180,8 +180,9 @@ def refine(
     and horizontal position and what the report counts changes from (the reference keeps its yaw and position
     from ``start_from``, levelled): a run started from an earlier refinement, or at the truth with the same
     prior as a run from the initial calibration. Without ``reference`` or a reference named by ``init``, the
-    reference ``start_from`` names is kept. A camera no edge ties stays at its initial calibration, and the ICP
-    stage refuses a start further from it than a refinement can move a camera (another world frame).
+    reference ``start_from`` names is kept. A camera no edge ties stays where its initial calibration puts it
+    relative to the reference, and the ICP stage refuses a start further from it than a refinement can move a
+    camera (another world frame).
     """
     dataset, read_seconds = _read(data, read_options or {})
     if init is not None and not isinstance(init, Calibration):

@@ -127,8 +127,9 @@ def test_a_run_started_from_an_earlier_one_keeps_its_reference_and_says_where_it
 
 
 def test_a_camera_no_edge_ties_stays_at_its_initial_calibration_in_a_run_started_elsewhere(scene_dir, tmp_path, capsys):
-    """What no edge sees stays where the initial calibration put it, as the prior holds it: a camera with no
-    depth came out at its pose in the start file (here the truth), 'moved by 2.18° / 81 mm'."""
+    """What no edge sees stays where the initial calibration puts it relative to the reference, as the prior
+    holds it: a camera with no depth came out at its pose in the start file (here the truth), 'moved by 2.18° /
+    81 mm'. Relative to the reference it now sits as in a run from the initial calibration."""
     import h5py
 
     blind = tmp_path / "blind.h5"
@@ -136,13 +137,28 @@ def test_a_camera_no_edge_ties_stays_at_its_initial_calibration_in_a_run_started
     with h5py.File(blind, "r+") as f:
         f["cameras/cam3/pooled_depth"][...] = 0.0
         f["cameras/cam3/raw_frames/depth_map"][...] = 0.0
-    out = tmp_path / "out"
+    out, plain = tmp_path / "out", tmp_path / "plain"
     assert main(["refine", str(blind), "--start-from", str(scene_dir / "truth.json"), "-o", str(out), "-q"]) == 0
-    doc = json.loads((out / "calibration.json").read_text())
-    initial = read_depth_file(blind).rig.world_from_camera["cam3"]
-    np.testing.assert_allclose(np.array(doc["sensors"]["cam3"]["world_from_sensor"]), initial, atol=1e-9)
-    assert doc["sensors"]["cam3"]["correction"] == {"rotation_deg": 0.0, "translation_mm": 0.0}
-    assert any("cam3" in w["message"] and "left at its initial calibration" in w["message"] for w in doc["warnings"])
+    assert main(["refine", str(blind), "-o", str(plain), "-q"]) == 0
+    doc, alone = (json.loads((d / "calibration.json").read_text()) for d in (out, plain))
+    np.testing.assert_allclose(np.array(doc["sensors"]["cam3"]["cam_from_rig"]), np.array(alone["sensors"]["cam3"]["cam_from_rig"]), atol=1e-6)
+    true = read_calibration(scene_dir / "truth.json").world_from_sensor
+    truth_from_rig = np.linalg.inv(true["cam3"]) @ true["cam0"]
+    assert np.abs(np.array(doc["sensors"]["cam3"]["cam_from_rig"]) - truth_from_rig).max() > 0.01  # not the start's
+    assert any("cam3" in w["message"] and "where its initial calibration puts it" in w["message"] for w in doc["warnings"])
+
+
+def test_a_refinement_with_another_reference_is_a_valid_start(tmp_path):
+    """The check of the start's world allows for the earlier run having held another camera as its reference:
+    a 6-camera corridor refined with cam0 as the reference, the accuracy stated as 1°/2.5 cm, and started from
+    with cam4 as the reference, was refused ("cam4 is 0.5° / 171 mm from the initial calibration, more than the
+    3.0° / 75 mm ...")."""
+    stated = ["--initial-rotation", "1", "--initial-translation", "0.025"]
+    scene = tmp_path / "scene"
+    assert main(["synth", str(scene), "--scene", "corridor", "--seed", "1", "--frames", "2", "--width", "640"]) == 0
+    assert main(["refine", str(scene / "scene.h5"), "-o", str(tmp_path / "first"), "-q", *stated]) == 0
+    again = ["refine", str(scene / "scene.h5"), "-o", str(tmp_path / "again"), "-q", *stated, "--reference", "cam4"]
+    assert main([*again, "--start-from", str(tmp_path / "first" / "calibration.json")]) == 0
 
 
 def test_refine_does_not_load_open3d(scene_dir, tmp_path):

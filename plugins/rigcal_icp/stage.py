@@ -51,24 +51,43 @@ def in_parallel(fn, items: list) -> list:
         return list(pool.map(fn, items))
 
 
-def left_as(ctx: StageContext) -> str:
+def left_as(ctx: StageContext, name: str) -> str:
     """Where a camera the stage cannot calibrate is left: as the ground stage put it; in a run started elsewhere,
-    at its initial calibration (levelled where the ground stage could), where the pose graph's prior holds what
-    no edge sees."""
+    where its initial calibration puts it relative to the reference (levelled where the ground stage could), as
+    the pose graph's prior holds what no edge sees (:func:`_leave_at_initial`); the reference keeps its start."""
     if ctx.initial is None:
         return "it was left as the ground stage put it"
-    return "it was left at its initial calibration (levelled, where the ground stage could level it)"
+    if name == ctx.rig.reference:
+        return "as the reference it keeps its yaw and position from the starting calibration"
+    return "it was left where its initial calibration puts it relative to the reference (levelled, where the ground stage could level it)"
+
+
+def _leave_at_initial(ctx: StageContext, names: list[str]) -> None:
+    """In a run started elsewhere, put the cameras no edge ties where the initial calibration puts them relative
+    to the reference: the pose graph's prior holds each camera's yaw and position at the initial calibration, and
+    the solved rig is carried onto the reference's start (:func:`posegraph.carry_back`); so are these. Left at the
+    start instead, a camera took the start file's pose without a word (the truth, as 'moved by 2.18° / 81 mm'),
+    and left at its initial world pose beside a reference at its start, the rig mixed the two calibrations."""
+    ref = ctx.rig.reference
+    carry = posegraph.carry_back(ctx.initial.world_from_camera[ref], ctx.rig.world_from_camera[ref])
+    for name in names:
+        ctx.set_pose(name, carry @ ctx.initial.world_from_camera[name])
 
 
 def _check_start(ctx: StageContext, config: IcpConfig) -> None:
     """A run started elsewhere must start in the initial calibration's world: each camera within what a refinement
     of it can move a camera (:func:`motion_bound`, the reference's lever arm included), both levelled. A start in
-    another world frame (turned, or shifted by metres) was refined into that world without a word."""
-    ref = ctx.initial.world_from_camera[ctx.rig.reference][:3, 3]
+    another world frame (turned, or shifted by metres) was refined into that world without a word. Under
+    ``--initial-rotation 1 --initial-translation 0.025``, a 6-camera corridor's own refinement, started from
+    with another camera as the reference, moved cam4 171 mm from the initial calibration: the lever arm is
+    that of the farthest camera, as the earlier run's reference may have been any."""
+    centres = [p[:3, 3] for p in ctx.initial.world_from_camera.values()]
     for name in ctx.rig.names:
         start, initial = ctx.rig.world_from_camera[name], ctx.initial.world_from_camera[name]
         rot_deg, moved_mm = poses.motion(initial, start)
-        max_rot, max_disp = motion_bound(config, initial[:3, 3], ref)
+        # The earlier run may have held another camera as its reference: the lever arm of the farthest one.
+        farthest = max(centres, key=lambda c: float(np.linalg.norm(c - initial[:3, 3])))
+        max_rot, max_disp = motion_bound(config, initial[:3, 3], farthest)
         if rot_deg > max_rot or moved_mm > 1000.0 * max_disp:
             raise InputError(
                 f"is {rot_deg:.1f}° / {moved_mm:.0f} mm from the initial calibration, more than the {max_rot:.1f}° / "
@@ -155,8 +174,7 @@ class IcpStage:
             )
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
         if ctx.initial is not None:  # started elsewhere: what no edge ties stays where the prior holds it
-            for name in report.failed:
-                ctx.set_pose(name, ctx.initial.world_from_camera[name])
+            _leave_at_initial(ctx, report.failed)
         self._report_edges(report, outcomes, accepted, result, skipped)
         refined = [n for n in result.solved if report.cameras.get(n, {}).get("status") == "refined"]  # (not one tied on no axis)
         report.summary = {
@@ -305,7 +323,7 @@ class IcpStage:
                 ctx.warn(
                     STAGE,
                     f"camera '{name}' has only {len(finest)} usable points in the near-floor band "
-                    f"(need {config.band.min_points}); {left_as(ctx)}",
+                    f"(need {config.band.min_points}); {left_as(ctx, name)}",
                     name,
                 )
                 ctx.flag(name, "icp_no_band")
@@ -314,7 +332,7 @@ class IcpStage:
             bands[name] = band
         missing = [n for n in ctx.rig.names if n not in report.cameras]
         for name in missing:
-            ctx.warn(STAGE, f"camera '{name}' has no depth; it was left as it was", name)
+            ctx.warn(STAGE, f"camera '{name}' has no depth; {left_as(ctx, name)}", name)
             report.cameras[name] = {"status": "no_depth"}
         return bands
 
@@ -328,7 +346,7 @@ class IcpStage:
             if not others:
                 ctx.warn(
                     STAGE,
-                    f"camera '{name}' shares no near-floor area with any other camera; {left_as(ctx)}",
+                    f"camera '{name}' shares no near-floor area with any other camera; {left_as(ctx, name)}",
                     name,
                 )
                 ctx.flag(name, "icp_no_overlap")
@@ -355,7 +373,7 @@ class IcpStage:
                 ctx.warn(
                     STAGE,
                     f"camera '{name}': the accepted edges tie it to the reference '{ref}' on no axis (every std beyond "
-                    f"{g.observed_max_rotation_deg:g}° / {g.observed_max_translation_mm:g} mm); {left_as(ctx)}",
+                    f"{g.observed_max_rotation_deg:g}° / {g.observed_max_translation_mm:g} mm); {left_as(ctx, name)}",
                     name,
                 )
                 continue
@@ -403,7 +421,7 @@ class IcpStage:
             report.cameras[name]["status"] = "unconnected"
             ctx.warn(
                 STAGE,
-                f"camera '{name}' is not connected to the reference '{ref}' through accepted edges; {left_as(ctx)}",
+                f"camera '{name}' is not connected to the reference '{ref}' through accepted edges; {left_as(ctx, name)}",
                 name,
             )
         for name, entry in report.cameras.items():
