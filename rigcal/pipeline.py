@@ -213,12 +213,12 @@ def refine(
     for message in dataset.warnings + conventions:
         ctx.warn("input", message)
     # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
-    if init is not None and (own := [n for n in start.names if n not in init.world_from_sensor]):
-        ctx.warn("input", f"{init.source or 'the initial calibration'} has no pose for camera(s) {', '.join(own)}: they start "
-                 "from the input's own poses, which must be in the same world frame as the others'", *own)
-    if start_from is not None and (own := [n for n in start.names if n not in start_from.world_from_sensor]):
-        ctx.warn("input", f"{start_from.source or 'the starting calibration'} has no pose for camera(s) {', '.join(own)}: "
-                 "they start from the initial calibration", *own)
+    for given, unnamed, then in (
+        (init, "the initial calibration", "from the input's own poses, which must be in the same world frame as the others'"),
+        (start_from, "the starting calibration", "from the initial calibration"),
+    ):
+        if given is not None and (own := [n for n in start.names if n not in given.world_from_sensor]):
+            ctx.warn("input", f"{given.source or unnamed} has no pose for camera(s) {', '.join(own)}: they start {then}", *own)
     reports = []
     for name in chain:
         ctx.progress(f"stage {name}: {stages[name].summary}")
