@@ -67,6 +67,8 @@ def accuracy_cases(quick: bool) -> list[Case]:
         Case("furnished, realistic, 1°/2.5 cm, GICP", method="gicp"),
         Case("furnished, realistic, 3°/10 cm", init_rotation=3.0, init_translation=0.10, recipe=True),
         Case("furnished, realistic without the static bias, 1°/2.5 cm", noise="unbiased", from_truth=True),
+        Case("furnished, realistic, only the bending part of the static bias, 1°/2.5 cm", noise="bending", from_truth=True),
+        Case("bare room, realistic, only the bending part of the static bias, 1°/2.5 cm", scene="bare", noise="bending", from_truth=True),
         Case("noise-free, 1°/2.5 cm", scene="noise-free", noise="none", from_truth=True),
         Case("bare room, realistic, 1°/2.5 cm", scene="bare", from_truth=True, recipe=True),
         Case("corridor (6 cameras), realistic, 1°/2.5 cm", scene="corridor", from_truth=True, recipe=True),
@@ -622,6 +624,24 @@ def render_targets(cases: list[Case]) -> list[str]:
                         f"  {r['translation_mm']:.1f} mm, gravity {r['gravity_deg']:.3f}°, height {r['height_mm']:.1f} mm (the *realistic without the static",
                         f"  bias* row): the bias accounts for the gravity and height errors and {share:.0%} of the relative translation",
                         "  error; the rest comes from the other parts of the noise model."]
+    bent = []
+    for scene, label in (("furnished", "furnished"), ("bare", "bare-room")):
+        case = _find(cases, scene=scene, noise="bending", init_rotation=1.0)
+        full = _find(cases, scene=scene, noise="realistic", init_rotation=1.0, method="point_to_plane", seed=1)
+        if case and full:
+            b, f = case.results["rigcal"], full.results["rigcal"]
+            bent.append(f"the {label} scene gives {b['rotation_deg']:.3f}° / {b['translation_mm']:.1f} mm, gravity {b['gravity_deg']:.3f}°, height "
+                        f"{b['height_mm']:.1f} mm (against {f['rotation_deg']:.3f}° / {f['translation_mm']:.1f} mm, {f['gravity_deg']:.3f}°, "
+                        f"{f['height_mm']:.1f} mm)")
+    if bent:
+        without_bias += [
+            "  With only the part of the same bias fields that bends planes (the *only the bending part* rows: each field's",
+            "  affine part a + b·u + c·v, fitted over the image, removed), " + " and ".join(bent) + ".",
+            "  Most of the translation, gravity and height errors therefore come from the affine part. An affine disparity",
+            "  bias maps every plane to a plane, turned and shifted by amounts that grow with its distance, so a camera's",
+            "  view of the floor, or of one wall, cannot tell it from a pose change; only the angles between surfaces at",
+            "  different distances can. rigcal does not estimate this bias (three more unknowns per camera); these rows",
+            "  show what estimating it exactly would give."]
     drawn = [c for c in cases if c.group == "accuracy" and c.noise == "realistic" and c.init_rotation == 1.0 and c.real is None and not c.stated
              and c.scene in ("furnished", "bare") and c.method == "point_to_plane" and "translation_mm" in c.results.get("rigcal", {})
              and c.results.get("from_truth")]

@@ -52,6 +52,7 @@ class Noise(str, Enum):
     none = "none"
     realistic = "realistic"
     unbiased = "unbiased"
+    bending = "bending"
     strong = "strong"
 
 
@@ -476,7 +477,8 @@ def synth(
     cameras: Annotated[Optional[int], typer.Option(help="number of cameras (default: the scene's)")] = None,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     noise: Annotated[Optional[Noise], typer.Option(
-        help="stereo noise level (unbiased: realistic without its static disparity bias); default realistic, none for noise-free")] = None,
+        help="stereo noise level (unbiased: realistic without its static disparity bias; bending: with only the part of "
+             "that bias that bends planes); default realistic, none for noise-free")] = None,
     frames: Annotated[int, typer.Option(help="raw frames per camera")] = 10,
     width: Annotated[int, typer.Option(help="image width (height keeps 16:9)")] = 1280,
     height: Annotated[Optional[int], typer.Option(help="image height")] = None,

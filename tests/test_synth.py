@@ -266,6 +266,21 @@ def test_unbiased_noise_is_realistic_without_the_static_bias():
         assert np.median(s2) == pytest.approx(np.median(s1), rel=0.1)  # the same random noise
 
 
+def test_bending_noise_keeps_only_the_part_of_the_static_bias_that_bends_planes():
+    kw = dict(frames=4, seed=1, **SMALL)
+    realistic, bending = generate(noise="realistic", **kw), generate(noise="bending", **kw)
+    h, w = SMALL["height"], SMALL["width"]
+    v, u = np.mgrid[0:h, 0:w]
+    design = np.stack([np.ones(h * w), u.ravel(), v.ravel()], axis=1)
+    for name in realistic.truth.names:
+        full, bent = realistic.disparity_bias[name].astype(float), bending.disparity_bias[name].astype(float)
+        removed = (full - bent).ravel()  # an affine image: a plane in (u, v, value)
+        coeffs, *_ = np.linalg.lstsq(design, removed, rcond=None)
+        assert np.abs(design @ coeffs - removed).max() < 1e-6
+        assert np.abs(design.T @ bent.ravel()).max() < 1e-3 * h * w * np.abs(full).max()  # nothing affine left
+        assert np.abs(removed).max() > 0.1 * np.abs(full).max()  # and there was some
+
+
 def test_metric_noise_does_not_depend_on_the_resolution():
     def std_over_z2(width, height):
         scene = generate(frames=6, seed=1, width=width, height=height)

@@ -40,7 +40,7 @@ class SynthConfig(BaseModel):
     scene: str = "furnished"
     cameras: int | None = Field(None, ge=2, le=12)
     seed: int = 0
-    noise: Literal["none", "realistic", "unbiased", "strong"] = "realistic"
+    noise: Literal["none", "realistic", "unbiased", "bending", "strong"] = "realistic"
     frames: int = Field(10, ge=1)
     width: int = Field(1280, ge=16)
     height: int = Field(720, ge=16)

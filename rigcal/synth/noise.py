@@ -28,6 +28,7 @@ from .raycast import Hit
 class NoiseModel:
     disparity_sigma_px: float = 0.15  # white noise per frame (HD720 px)
     bias_amplitude_px: float = 0.04  # max |bias| of the static smooth field (HD720 px, ±25 % per camera)
+    bias_affine: bool = True  # keep the field's affine part a + b·u + c·v, which maps every plane to a plane
     flying_probability: float = 0.3  # per frame, for pixels in the edge band
     edge_jump: float = 0.03  # relative depth jump across surfaces that makes an edge
     blob_fraction: float = 0.025  # share of pixels lost in blobs per frame
@@ -45,6 +46,10 @@ NOISE_MODELS = {
     # The realistic model without its static bias field: separates what the bias
     # costs (no rigid registration can remove it) from the rest of the noise.
     "unbiased": NoiseModel(bias_amplitude_px=0.0),
+    # ... and with only the part of it that bends planes: the field's affine part (least squares over the image)
+    # removed. An affine disparity bias maps every plane to a plane, turned and shifted, so a view of the floor or
+    # of one wall cannot tell it from a pose change; this separates what that part costs from the bending.
+    "bending": NoiseModel(bias_affine=False),
     "strong": NoiseModel(0.3, 0.08, 0.5, 0.03, 0.05, 0.14, 0.28, 0.3, 12.0),
 }
 
@@ -99,6 +104,16 @@ def bias_field(height: int, width: int, amplitude: float, rng: np.random.Generat
         # cos(au + av) as a sum of two outer products (separable, no full-size trigonometry)
         field += rng.uniform(0.3, 1.0) * (np.outer(np.cos(av), np.cos(au)) - np.outer(np.sin(av), np.sin(au)))
     return (field * (amplitude / np.abs(field).max())).astype(np.float32)
+
+
+def affine_part(field: np.ndarray) -> np.ndarray:
+    """The least-squares fit ``a + b·u + c·v`` of an image over all its pixels. In disparity, such a bias maps
+    every plane to a plane: ``1/z`` of a plane is affine in the pixel coordinates, and stays so."""
+    h, w = field.shape
+    v, u = np.mgrid[0:h, 0:w]
+    design = np.stack([np.ones(h * w), u.ravel() / w, v.ravel() / w], axis=1)
+    coeffs, *_ = np.linalg.lstsq(design, field.ravel().astype(float), rcond=None)
+    return (design @ coeffs).reshape(h, w).astype(field.dtype)
 
 
 def _window(a: np.ndarray, radius: int, fn) -> np.ndarray:
@@ -158,6 +173,8 @@ def noisy_frames(
     h, w = hit.depth.shape
     fb = np.float32(fx * baseline_m)
     bias = bias_field(h, w, px_scale * model.bias_amplitude_px * rng.uniform(0.75, 1.25), rng)
+    if not model.bias_affine:
+        bias -= affine_part(bias)
     edge = edge_band(hit, model.edge_jump)
     conf0 = confidence_base(hit, edge, model, rng)
     with np.errstate(divide="ignore", invalid="ignore"):
