@@ -28,7 +28,6 @@ from .raycast import Hit
 class NoiseModel:
     disparity_sigma_px: float = 0.15  # white noise per frame (HD720 px)
     bias_amplitude_px: float = 0.04  # max |bias| of the static smooth field (HD720 px, ±25 % per camera)
-    bias_affine: bool = True  # keep the field's affine part a + b·u + c·v, which maps every plane to a plane
     flying_probability: float = 0.3  # per frame, for pixels in the edge band
     edge_jump: float = 0.03  # relative depth jump across surfaces that makes an edge
     blob_fraction: float = 0.025  # share of pixels lost in blobs per frame
@@ -36,6 +35,7 @@ class NoiseModel:
     grazing_cos_soft: float = 0.20  # ... and lost with rising probability below this
     min_range_m: float = 0.3
     max_range_m: float = 15.0
+    bias_affine: bool = True  # keep the bias field's affine part a + b·u + c·v, which maps every plane to a plane
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -50,7 +50,8 @@ NOISE_MODELS = {
     # removed. An affine disparity bias maps every plane to a plane, turned and shifted, so a view of the floor or
     # of one wall cannot tell it from a pose change; this separates what that part costs from the bending.
     "bending": NoiseModel(bias_affine=False),
-    "strong": NoiseModel(0.3, 0.08, 0.5, 0.03, 0.05, 0.14, 0.28, 0.3, 12.0),
+    "strong": NoiseModel(disparity_sigma_px=0.3, bias_amplitude_px=0.08, flying_probability=0.5, edge_jump=0.03, blob_fraction=0.05,
+                         grazing_cos_drop=0.14, grazing_cos_soft=0.28, min_range_m=0.3, max_range_m=12.0),
 }
 
 
