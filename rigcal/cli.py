@@ -6,6 +6,7 @@ status 2; "no calibration possible" is exit status 3; never a traceback.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import tempfile
@@ -15,6 +16,7 @@ from typing import Annotated, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape as _e  # text from files and names goes into rich markup: '[/x]' must print as it is
 from rich.table import Table
 
 from . import __version__
@@ -66,18 +68,25 @@ STAGE_FLAGS = {
 }
 
 
-def _set(config: dict, stage: str, dotted: str, value) -> None:
+def _set(config: dict, stage: str, dotted: str, value, flag: str = "", source: Path | None = None) -> None:
+    """Set ``stage.dotted`` of a stage config to a flag's value; a section the ``--config`` file holds as something
+    other than an object is an error naming the file and the section (it was a TypeError traceback)."""
     node = config.setdefault(stage, {})
     *parents, leaf = dotted.split(".")
+    path = stage
     for key in parents:
+        path += f".{key}"
         node = node.setdefault(key, {})
+        if not isinstance(node, dict):
+            raise InputError(f"is {json.dumps(node)}, not an object of settings, and {flag} sets {stage}.{dotted} inside it",
+                             file=source, field=path)
     node[leaf] = value
 
 
 def _progress_printer(enabled: bool):
     def show(message: str) -> None:
         if enabled:
-            console.print(f"[dim]·[/dim] {message}")
+            console.print(f"[dim]·[/dim] {_e(message)}")
 
     return show
 
@@ -87,7 +96,7 @@ def _print_errors(errors: dict, title: str) -> None:
     for col in ("camera", "rotation (°)", "translation (mm)", "gravity (°)", "height (mm)"):
         table.add_column(col, justify="right" if col != "camera" else "left")
     for name, e in errors.items():
-        table.add_row(name, f"{e.rotation_deg:.4f}", f"{e.translation_mm:.2f}", f"{e.gravity_deg:.4f}", f"{e.height_mm:.2f}")
+        table.add_row(_e(name), f"{e.rotation_deg:.4f}", f"{e.translation_mm:.2f}", f"{e.gravity_deg:.4f}", f"{e.height_mm:.2f}")
     out.print(table)
 
 
@@ -100,22 +109,22 @@ def _print_result(result, written: dict) -> None:
         unc = result.uncertainty.get(name) or {}
         fmt = lambda v: "–" if v is None else f"{max(v):.3g}"  # noqa: E731
         table.add_row(
-            name,
+            _e(name),
             f"{rotation_deg:.3f}",
             f"{translation_mm:.1f}",
             fmt(unc.get("rotation_deg")),
             fmt(unc.get("translation_mm")),
-            ", ".join(result.flags.get(name, [])),
+            _e(", ".join(result.flags.get(name, []))),
         )
     out.print(table)
     for w in result.warnings:
-        out.print(f"[yellow]warning[/yellow] ({w.stage}): {w.message}")
+        out.print(f"[yellow]warning[/yellow] ({w.stage}): {_e(w.message)}")
     flagged = {n: f for n, f in result.flags.items() if f}
     if flagged:
         out.print(f"[red]{len(flagged)} camera(s) not fully calibrated: "
-                  + "; ".join(f"{n} ({', '.join(f)})" for n, f in flagged.items()) + "[/red]")
+                  + _e("; ".join(f"{n} ({', '.join(f)})" for n, f in flagged.items())) + "[/red]")
     for kind, path in written.items():
-        out.print(f"{kind:>12}: {path}")
+        out.print(f"{kind:>12}: {_e(str(path))}")
 
 
 @app.command()
@@ -158,7 +167,7 @@ def refine(
     }
     for flag, value in flags.items():
         if value is not None:
-            _set(cfg, *STAGE_FLAGS[flag], value)
+            _set(cfg, *STAGE_FLAGS[flag], value, flag="--" + flag.replace("_", "-"), source=config)
     truth_cal = read_calibration(truth) if truth else None
     _check_dir_path(output, "--output")
     if export_mcap is not None:
@@ -296,36 +305,36 @@ def validate(
         held = "holds" + (f" to within {w['rotation_deg']:.2f}° / {w['translation_mm']:.0f} mm (3σ)" if (w := c.get("holds_within")) else "")
         verdict = _styled(c["holds"], held if c["holds"] else ", ".join(c["why"]) if c["holds"] is None else "moved: " + ", ".join(c["why"]))
         figures = (f"{c['correction_rotation_deg']:.3f}", f"{c['correction_translation_mm']:.1f}") if "correction_rotation_deg" in c else ("–", "–")
-        table.add_row(name, *figures, str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
+        table.add_row(_e(name), *figures, str(c.get("floor_tilt_deg", "–")), str(c.get("floor_height_mm", "–")), verdict)
     out.print(table)
     if output is not None:
-        out.print(f"validation: {write_validation(Path(output) / REPLAY_FILES['validation'], result)}")
+        out.print(f"validation: {_e(str(write_validation(Path(output) / REPLAY_FILES['validation'], result)))}")
         (Path(output) / REPLAY_FILES["plot"]).unlink(missing_ok=True)  # an earlier replay's plot: not of this verdict
     for message in result.warnings:
-        out.print(f"[yellow]warning[/yellow]: {message}")
+        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
     if result.holds:
         out.print("[green]the calibration holds[/green]")
     _say_not_checked_along({n: c["unobserved"] for n, c in result.cameras.items() if c["holds"] and c.get("unobserved")})
     if result.holds:
         return
     if result.moved:
-        out.print(f"[red]camera(s) moved: {', '.join(result.moved)}[/red]")
+        out.print(f"[red]camera(s) moved: {_e(', '.join(result.moved))}[/red]")
     if result.unchecked:
-        out.print(f"[yellow]camera(s) the data could not check: {', '.join(result.unchecked)}[/yellow]")
+        out.print(f"[yellow]camera(s) the data could not check: {_e(', '.join(result.unchecked))}[/yellow]")
     raise typer.Exit(1)
 
 
 def _say_not_checked_along(blind: dict[str, list[str]], when: str = "") -> None:
     """The cameras that hold only on some axes: along the others nothing tied them to the reference."""
     for name, axes in blind.items():
-        out.print(f"[yellow]camera '{name}' is not checked along {', '.join(axes)}: nothing in the data ties it to the "
+        out.print(f"[yellow]camera '{_e(name)}' is not checked along {', '.join(axes)}: nothing in the data ties it to the "
                   f"reference there{when}, so a move along it would not show[/yellow]")
 
 
 def _styled(holds: bool | None, text: str, plain: bool = False) -> str:
     """``text`` coloured by a camera's verdict: holds (green, or ``plain``), not checked (yellow), moved (red)."""
     colour = ("" if plain else "green") if holds else "yellow" if holds is None else "red"
-    return f"[{colour}]{text}[/{colour}]" if colour else text
+    return f"[{colour}]{_e(text)}[/{colour}]" if colour else _e(text)
 
 
 def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, quiet) -> None:
@@ -333,7 +342,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
 
     replay = replay_validate(input, cal, windows=windows, window_s=window_s, world_frame=world_frame, stage=stage,
                              progress=_progress_printer(not quiet))
-    table = Table(title=f"replay of {input}: correction per window (mm / °)")
+    table = Table(title=f"replay of {_e(str(input))}: correction per window (mm / °)")
     table.add_column("camera")
     for w in replay.windows:
         table.add_column(f"{w['start_s']:.2f}–{w['end_s']:.2f} s", justify="right")  # as the progress lines say
@@ -346,13 +355,13 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
                 continue
             text = f"{c['correction_translation_mm']:.1f} / {c['correction_rotation_deg']:.2f}"
             cells.append(_styled(c["holds"], text + (" (not checked)" if c["holds"] is None else ""), plain=True))
-        table.add_row(name, *cells)
+        table.add_row(_e(name), *cells)
     out.print(table)
     for message in replay.warnings:
-        out.print(f"[yellow]warning[/yellow]: {message}")
+        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
     if output is not None:
         for kind, path in write_replay(output, replay).items():
-            out.print(f"{kind:>12}: {path}")
+            out.print(f"{kind:>12}: {_e(str(path))}")
     if replay.holds:
         out.print(f"[green]the calibration holds over the recording, up to about {replay.checked_to_s:.1f} s of "
                   f"{replay.duration_s:.1f} s[/green] (where each camera was last checked: a move after the middle of "
@@ -364,10 +373,13 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         after, by = m["between_s"]
         when = (f"was off from the first window that checked it (by about {by:.1f} s)" if after is None
                 else f"moved between about {after:.1f} and {by:.1f} s")
-        out.print(f"[red]camera '{name}' {when}: {', '.join(m['why'])}[/red]")
+        out.print(f"[red]camera '{_e(name)}' {when}: {_e(', '.join(m['why']))}[/red]")
     for name in replay.unchecked:
-        why = next((w["cameras"][name]["why"] for w in reversed(replay.windows) if name in w["cameras"]), None) or ["no frames"]
-        out.print(f"[yellow]camera '{name}' could not be checked: {', '.join(why)}[/yellow]")
+        if name in replay.not_checked_after:
+            why = [f"checked and holding up to {replay.not_checked_after[name]:.2f} s, not after (the windows after it could not check it)"]
+        else:
+            why = next((w["cameras"][name]["why"] for w in reversed(replay.windows) if name in w["cameras"]), None) or ["no frames"]
+        out.print(f"[yellow]camera '{_e(name)}' could not be checked: {_e(', '.join(why))}[/yellow]")
     raise typer.Exit(1)
 
 
@@ -405,7 +417,7 @@ def inspect(
         dataset, span = read_dataset(input, **read_options), f"; valid and depth range: up to {INSPECT_FRAMES} frames pooled"
     if frames:  # the frames of the depth topic the reader chose, where a camera has several
         frames.update({n: counts.get(t, frames.get(n)) for n, t in dataset.meta.get("mcap", {}).get("depth_topics", {}).items()})
-    table = Table(title=f"{input} — {len(dataset.rig.sensors)} camera(s){span}")
+    table = Table(title=f"{_e(str(input))} — {len(dataset.rig.sensors)} camera(s){span}")
     for col in ("camera", "size", "fx", "valid", "depth range (m)", "frames", "initial extrinsic"):
         table.add_column(col, justify="left" if col == "camera" else "right")
     for name, sensor in dataset.rig.sensors.items():
@@ -414,7 +426,7 @@ def inspect(
         depth = obs.depth[valid]
         lo, hi = (np.percentile(depth, [1, 99]) if depth.size else (float("nan"),) * 2)
         table.add_row(
-            name,
+            _e(name),
             f"{sensor.intrinsics.width}×{sensor.intrinsics.height}",
             f"{sensor.intrinsics.fx:.1f}",
             f"{100 * valid.mean():.1f} %",
@@ -424,16 +436,16 @@ def inspect(
         )
     out.print(table)
     if missing := [n for n in frames if n not in dataset.rig.sensors]:
-        out.print(f"[yellow]camera(s) the reader could not use: {', '.join(missing)} (see the warnings)[/yellow]")
+        out.print(f"[yellow]camera(s) the reader could not use: {_e(', '.join(missing))} (see the warnings)[/yellow]")
     for message in dataset.warnings:
         if (frames and DECIMATED in message) or message in told:
             continue  # inspect pools a few frames on purpose; the recording's health was told above
-        out.print(f"[yellow]warning[/yellow]: {message}")
+        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
     if all(dataset.has_initial_pose.get(n) for n in dataset.rig.names):
         from .upright import initial_pose_warnings
 
         for message in initial_pose_warnings(dataset, dataset.rig.world_from_camera):
-            out.print(f"[yellow]warning[/yellow]: {message}")
+            out.print(f"[yellow]warning[/yellow]: {_e(message)}")
 
 
 INSPECT_FRAMES = 5  # depth frames per camera `rigcal inspect` pools from an MCAP recording ...
@@ -454,17 +466,17 @@ def _describe_recording(path: Path, world_frame: str, read_all: bool = False) ->
 
     info = describe_mcap(path, world_frame=world_frame, read_all=read_all)
     out.print(
-        f"{path}: MCAP, profile {info['profile'] or '–'}, {info['dialect'] or 'unknown'} dialect, "
+        f"{_e(str(path))}: MCAP, profile {info['profile'] or '–'}, {info['dialect'] or 'unknown'} dialect, "
         f"{info['messages']} messages over {info['duration_s'] or 0:.1f} s, written by {info['library'] or '?'}"
     )
     table = Table(title="topics")
     for col in ("topic", "schema", "messages", "role", "encoding", "frame"):
         table.add_column(col, justify="right" if col == "messages" else "left")
     for t in info["topics"]:
-        table.add_row(t["topic"], t["schema"] or "–", str(t["count"]), t["role"] or "–", t["encoding"] or "–", t["frame_id"] or "–")
+        table.add_row(*(_e(str(v)) for v in (t["topic"], t["schema"] or "–", t["count"], t["role"] or "–", t["encoding"] or "–", t["frame_id"] or "–")))
     out.print(table)
     for line in info["health"]:
-        out.print(f"[yellow]warning[/yellow]: {line}")
+        out.print(f"[yellow]warning[/yellow]: {_e(line)}")
     if not info["usable"]:
         raise InputError("; ".join(info["missing"]) or "no usable depth camera", file=path)
     return info
@@ -533,7 +545,7 @@ def synth(
         else:
             paths = write_scene(generated, output)
     for kind, path in paths.items():
-        out.print(f"{kind:>6}: {path}")
+        out.print(f"{kind:>6}: {_e(str(path))}")
 
 
 def _write_scene_mcap(generated, output: Path, dialect, knock_camera, knock_at, knock_yaw, knock_translation) -> dict:
@@ -569,7 +581,7 @@ def demo(
     with console.status(f"ray-casting the '{scene}' scene (4 ZED-like HD720 cameras, 10 frames)…"):
         generated = generate(SynthConfig(scene=scene))
         paths = write_scene(generated, output)
-    out.print(f"scene written to {paths['depth']} (truth: {paths['truth']})")
+    out.print(f"scene written to {_e(str(paths['depth']))} (truth: {_e(str(paths['truth']))})")
     result = run_refine(paths["depth"], stage, progress=_progress_printer(True))
     written = write_outputs(result, output / "result")
     _print_result(result, written)
@@ -587,7 +599,7 @@ def stages() -> None:
         requires = ", ".join(getattr(cls, "requires", ())) or "–"
         out.print(f"[bold]{name}[/bold] (after: {requires}) — {cls.summary}  [dim]{cls.__module__}[/dim]")
     for name, why in broken_stages().items():
-        out.print(f"[red]{name}[/red] could not be loaded: {why}")
+        out.print(f"[red]{_e(name)}[/red] could not be loaded: {_e(str(why))}")
 
 
 @app.command()
@@ -602,7 +614,7 @@ def main(argv: list[str] | None = None) -> int:
         # Without standalone mode click returns typer.Exit's code instead of raising it.
         code = app(args=argv, prog_name="rigcal", standalone_mode=False)
     except (InputError, CalibrationError) as exc:
-        console.print(f"[red]error:[/red] {told(exc)}", highlight=False, soft_wrap=True)
+        console.print(f"[red]error:[/red] {_e(told(exc))}", highlight=False, soft_wrap=True)
         return exc.exit_code
     except typer.Exit as exc:
         return exc.exit_code

@@ -41,6 +41,8 @@ class Replay:
     # show (a window's pooled frames show a move that covers most of it).
     checked_to_s: float | None = None
     duration_s: float | None = None  # the recording's
+    # Cameras checked and holding up to here (the end of the last window that checked them, s), and not after.
+    not_checked_after: dict[str, float] = field(default_factory=dict)
 
     @property
     def holds(self) -> bool:
@@ -421,10 +423,24 @@ def replay_validate(
             }
     unchecked = [n for n in names if n not in first and n not in moved]
     if missing := absent_cameras(calibration, seen):
-        warnings.append(f"the recording has no frames of camera(s) {', '.join(missing)} of the calibration: they are unchecked")
+        warnings.append(f"no window of the recording that could be checked has frames of camera(s) {', '.join(missing)} of the "
+                        "calibration: they are unchecked")
         unchecked += missing
+    # A move shows in every window after it, so a camera the last window checked was checked over the whole
+    # recording; one it did not check (the window skipped, or the camera not in it, or unchecked there) may have
+    # moved after the last window that did, unseen. It held up to there, and is unchecked after: the reference
+    # unplugged at 0.3 s of 0.6 s hid a 1° knock of cam1 at 0.3 s, and the replay said the calibration holds.
+    final = results[-1] if results[-1]["start_s"] == round(spans[-1][0], 3) else None
+    not_checked_after = {}
+    for name in (n for n in names if n in first and n not in moved and n not in unchecked):
+        if final is None or not _checked_in(final, name):
+            not_checked_after[name] = max(w["end_s"] for w in results if _checked_in(w, name))
+    if not_checked_after:
+        warnings.append("the recording after " + ", ".join(f"{t:.2f} s for {n}" for n, t in not_checked_after.items())
+                        + f" (of {duration:.2f} s) could not be checked: a move there would not show")
+        unchecked += list(not_checked_after)
     blind = {}
-    for name in (n for n in names if n in first and n not in moved):
+    for name in (n for n in names if n in first and n not in moved and n not in unchecked):
         checks = [w["cameras"][name] for w in results if _checked_in(w, name)]
         # Checked in one window only (or --windows 1), a camera was compared with no other window: it is judged as
         # a snapshot is (a σ of 0.8°, knocked by 2° in the calibration, held where a snapshot says unchecked).
@@ -443,7 +459,7 @@ def replay_validate(
     last_checked = [max(_middle(w) for w in results if _checked_in(w, n)) for n in names
                     if n not in unchecked and any(_checked_in(w, n) for w in results)]
     return Replay(results, moved, warnings, unchecked, tol, blind, checked_to_s=min(last_checked, default=None),
-                  duration_s=round(duration, 3))
+                  duration_s=round(duration, 3), not_checked_after=not_checked_after)
 
 
 def _checked_in(window: dict, name: str) -> bool:

@@ -21,7 +21,7 @@ ZED_BASELINE_M = 0.12
 class UnprojectConfig(BaseModel):
     """How depth pixels become points. Defaults suit ZED cameras indoors."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # as every stage's config: no "4" for 4, no true for 1.0
 
     min_depth_m: float = Field(0.3, ge=0, allow_inf_nan=False, description="closer depth is discarded")
     max_depth_m: float = Field(12.0, gt=0, allow_inf_nan=False, description="farther depth is discarded")

@@ -95,6 +95,13 @@ K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
         (_set_attr("cameras/cam1", "baseline_m", np.nan), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),
         (_set_attr("cameras/cam1", "baseline_m", 0.0), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),
         (_set_attr("cameras/cam1", "width", 32.7), ["inspect", "{path}"], ["camera 'cam1'", "width", "integer"]),
+        # Plausible values in another unit, or of nothing: a baseline in millimetres was used, a focal length of 1e300
+        # and a confidence of NaN dropped the camera as one that "sees no usable floor".
+        (_set_attr("cameras/cam1", "baseline_m", 120.0), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "millimetres"]),
+        (_replace("cameras/cam1/intrinsics", K * [[1e300, 1, 1], [1, 1, 1], [1, 1, 1]]), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "focal"]),
+        (_replace("cameras/cam1/intrinsics", K * [[1, 1, 1], [1, 50, 1], [1, 1, 1]]), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "focal"]),
+        (_replace("cameras/cam1/pooled_confidence", np.full((24, 32), np.nan, np.float32)), ["inspect", "{path}"],
+         ["camera 'cam1'", "pooled_confidence", "NaN"]),
         (_h5(lambda f: f["cameras"].__setitem__("cam9", h5py.SoftLink("/nowhere"))), ["inspect", "{path}"], ["camera 'cam9'", "cannot be opened"]),
         (_replace("cameras/cam1/intrinsics", h5py.SoftLink("/nowhere")), ["inspect", "{path}"], ["camera 'cam1'", "intrinsics", "cannot be read"]),
         (_h5(_no_frames), ["inspect", "{path}"], ["camera 'cam1'", "raw_frames/depth_map", "no frames"]),
@@ -290,3 +297,29 @@ def test_no_output_is_written_over_an_input(rig_files, tmp_path, capsys):
     checked = init.rename(tmp_path / "prev" / "validation.json")
     code, out, err = run(["validate", path, "--calibration", checked, "-o", tmp_path / "prev"], capsys)
     assert code == 2 and "would overwrite the --calibration file" in err and checked.read_text() == before
+
+
+def test_brackets_in_paths_and_messages_print_as_they_are(rig_files, tmp_path, capsys):
+    """Text from the command line and from files is not rich markup: 'd[/x]' raised a MarkupError traceback, and
+    's[v2].h5' was printed as 's.h5', another file's name."""
+    odd = tmp_path / "d[" / "x]"  # "d[/x]"
+    odd.mkdir(parents=True)
+    bad = odd / "s[v2].h5"
+    bad.write_bytes(b"not an hdf5 file")
+    code, out, err = run(["refine", bad], capsys)
+    assert code == 2 and "d[/x]" in err and "s[v2].h5" in err and len(err.strip().splitlines()) == 1, err
+    code, out, err = run(["inspect", bad], capsys)
+    assert code == 2 and "s[v2].h5" in err, err
+    assert main(["synth", str(tmp_path / "s"), "--width", "320", "--height", "180", "--frames", "1"]) == 0
+    code, out, err = run(["refine", tmp_path / "s" / "scene.h5", "--stage", "ground", "-q", "-o", tmp_path / "out[/x]"], capsys)
+    assert code == 0 and "out[/x]" in " ".join(out.split()), out
+
+
+def test_a_camera_whose_confidence_leaves_no_pixel_is_told_so(tmp_path, capsys):
+    """Every pixel above max_confidence: the camera 'sees no usable floor' said nothing of why."""
+    assert main(["synth", str(tmp_path / "s"), "--width", "320", "--height", "180", "--frames", "1"]) == 0
+    with h5py.File(tmp_path / "s" / "scene.h5", "r+") as f:
+        f["cameras/cam1/pooled_confidence"][...] = 100.0
+    code, out, err = run(["refine", tmp_path / "s" / "scene.h5", "--stage", "ground", "-o", tmp_path / "o"], capsys)
+    text = " ".join(out.split())
+    assert code == 0 and "camera 'cam1' sees no usable floor (every pixel with depth has a confidence above max_confidence 50" in text, text

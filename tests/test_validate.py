@@ -238,7 +238,7 @@ def test_replay_judges_a_camera_missing_from_some_windows_on_the_others(scene, t
     doc = json.loads((tmp_path / "validation.json").read_text())
     assert code == 1 and doc["verdict"] == "unchecked" and doc["unchecked"] == ["cam9"] and not doc["moved"], doc["warnings"]
     assert len(doc["warnings"]) == len(set(doc["warnings"])) and [w for w in doc["warnings"] if "cam9" in w] == [
-        "the recording has no frames of camera(s) cam9 of the calibration: they are unchecked"]
+        "no window of the recording that could be checked has frames of camera(s) cam9 of the calibration: they are unchecked"]
     assert "camera 'cam9' could not be checked: no frames" in " ".join(capsys.readouterr().out.split())
     assert "cam1" not in doc["windows"][0]["cameras"] and "cam1" in doc["windows"][-1]["cameras"]
     assert any("no frames of camera(s) cam1" in w for w in doc["warnings"])
@@ -586,7 +586,8 @@ def test_validate_says_when_the_calibrations_reference_has_no_depth(rig_files, t
 
 def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: list, sigma_deg: float = 0.2, full: bool = False):
     """``replay_validate`` over windows in which the data put the cameras at ``windows[k]`` (no depth read); a window
-    may be ``(poses, cameras)``, those cameras unchecked in it (as validate leaves a camera that saw no floor)."""
+    may be ``(poses, cameras)``, those cameras unchecked in it (as validate leaves a camera that saw no floor), or
+    None, a window that cannot be checked at all."""
     from types import SimpleNamespace
 
     import rigcal.replay as replay_mod
@@ -598,6 +599,10 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
 
     def fake_validate(dataset, calibration, tol, stage, snapshot):
         window = next(calls)
+        if window is None:  # a window that cannot be checked (e.g. its reference camera is not in the data)
+            from rigcal.errors import InputError
+
+            raise InputError("reference camera 'cam0' is not in the data", file="rec.mcap")
         refined, blind = window if isinstance(window, tuple) else (window, set())
         cameras = {}
         for name, pose in refined.items():
@@ -779,8 +784,9 @@ def test_a_camera_no_edge_ties_about_the_turn_does_not_make_the_reference_move_a
 
 def test_a_tie_is_no_sign_of_another_rig_and_holds_says_up_to_when_every_camera_was_checked(monkeypatch):
     """A tie named every camera, and the replay also warned "every camera, the reference too, appears to have moved:
-    is the calibration of this rig?". And "holds up to about" took the last window's middle, where cam2 was
-    last checked in the first window (no floor after it), and the last window that ran for the recording's length."""
+    is the calibration of this rig?". And a camera last checked in the first window (cam2: no floor after it) is
+    unchecked after it, not part of a calibration that "holds up to about" a time: a move after that window would
+    not show (the replay said "holds", exit 0, with the reference unplugged half-way and cam1 knocked after it)."""
     centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [6.0, 1.5, 1.0], "cam3": [2.0, 1.5, 7.0]}
     before, _ = _reference_turned(centres)
     _, turned = _reference_turned(centres, 1.0)
@@ -788,4 +794,21 @@ def test_a_tie_is_no_sign_of_another_rig_and_holds_says_up_to_when_every_camera_
     assert sorted(replay.moved) == ["cam0", "cam1", "cam2", "cam3"]
     assert not any("of this rig" in w for w in replay.warnings), replay.warnings
     replay = _replayed(monkeypatch, before, [before, (before, {"cam2"}), (before, {"cam2"}), (before, {"cam2"})], full=True)
-    assert replay.holds and replay.checked_to_s == pytest.approx(0.125, abs=1e-3) and replay.duration_s == pytest.approx(1.0, abs=1e-3)
+    assert not replay.holds and replay.unchecked == ["cam2"] and replay.not_checked_after == {"cam2": 0.25} and not replay.moved
+    assert any("after 0.25 s for cam2 (of 1.00 s) could not be checked" in w for w in replay.warnings), replay.warnings
+    # The others were checked in every window, to the last one's middle.
+    assert replay.checked_to_s == pytest.approx(0.875, abs=1e-3) and replay.duration_s == pytest.approx(1.0, abs=1e-3)
+
+
+def test_a_replay_whose_last_windows_cannot_be_checked_does_not_hold(monkeypatch):
+    """The reference unplugged half-way: the windows after it are skipped, so a knock there would not show. Every
+    camera is unchecked after the last window that checked it (the replay said "holds", exit 0, and missed a 1°
+    knock of cam1 in the skipped half)."""
+    centres = {"cam0": [0, 1.5, 0], "cam1": [1.0, 1.5, 0.5], "cam2": [3.0, 1.5, 1.0]}
+    before, _ = _reference_turned(centres)
+    replay = _replayed(monkeypatch, before, [before, before, None, None], full=True)
+    assert not replay.holds and not replay.moved
+    assert replay.not_checked_after == {"cam0": 0.5, "cam1": 0.5, "cam2": 0.5} and sorted(replay.unchecked) == ["cam0", "cam1", "cam2"]
+    assert replay.to_json()["verdict"] == "unchecked"
+    # A skipped window in the middle hides nothing: a move shows in every window after it.
+    assert _replayed(monkeypatch, before, [before, None, before, before], full=True).holds

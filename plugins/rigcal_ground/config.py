@@ -8,7 +8,7 @@ from rigcal.unproject import UnprojectConfig
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True)  # a misspelt key is an error, not silently ignored; nor is "1" taken for 1
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)  # a misspelt key is an error, not silently ignored; nor is "1" taken for 1, nor Infinity for a number
 
 
 GROUND_STRIDE = 2  # every 2nd pixel: HD720 gives ~200k points a camera, plenty for a plane and for ICP

@@ -53,7 +53,7 @@ class GroundStage:
         choice = choose_floor(candidates, config.floor)
 
         report = StageReport(self.name, config=config.model_dump(mode="json"))
-        self._report_failures(ctx, report, choice, candidates, normals)
+        self._report_failures(ctx, report, choice, candidates, normals, config)
         if not choice.floors:
             raise CalibrationError(
                 "no camera sees a usable floor: " + "; ".join(_failure_reason(n, choice) for n in ctx.rig.names)
@@ -100,12 +100,12 @@ class GroundStage:
     @staticmethod
     def _report_failures(
         ctx: StageContext, report: StageReport, choice: FloorChoice, candidates: dict[str, list[FloorCandidate]],
-        normals: dict[str, str],
+        normals: dict[str, str], config: GroundConfig,
     ) -> None:
         for name in choice.no_floor:
             _leave_unchanged(
                 ctx, report, name, "no_floor",
-                f"camera '{name}' sees no usable floor (no large, near-horizontal surface below it); "
+                f"camera '{name}' sees no usable floor ({_no_floor_reason(ctx, name, config)}); "
                 "it was left as it was and is not levelled",
                 candidates=0,
                 normals=normals[name],
@@ -155,6 +155,18 @@ def _summary(report: StageReport, choice: FloorChoice) -> dict:
         "max_floor_rms_mm": round(max(c["floor"]["rms_mm"] for c in levelled), 3),
         "max_normal_sigma_deg": round(max(c["floor"]["normal_sigma_deg"] for c in levelled), 6),
     }
+
+
+def _no_floor_reason(ctx: StageContext, name: str, config: GroundConfig) -> str:
+    """Why a camera has no floor: no depth it may use (its confidence, most often), or no floor in what it uses."""
+    obs = ctx.observations.get(name)
+    if obs is None or not obs.valid.any():
+        return "it has no valid depth"
+    limit = config.unproject.max_confidence
+    if obs.confidence is not None and not (obs.confidence[obs.valid] <= limit).any():
+        return (f"every pixel with depth has a confidence above max_confidence {limit:g} (ZED: lower is more trustworthy), "
+                "so none is used")
+    return "no large, near-horizontal surface below it"
 
 
 def _failure_reason(name: str, choice: FloorChoice) -> str:

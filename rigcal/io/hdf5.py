@@ -21,6 +21,10 @@ from .atomic import atomic_path
 FORMAT = "depth"
 VERSION = 1
 UNIT_SCALE = {"meters": 1.0, "millimeters": 1e-3}
+# Plausible stereo baselines and focal lengths: a value outside is another unit or another camera's figure (a
+# baseline of 120 "m" is millimetres, and was used, 0.08° -> 0.20°; fx 1e300 dropped the camera as "no floor").
+MIN_BASELINE_M, MAX_BASELINE_M = 0.01, 2.0
+MIN_FOCAL_WIDTHS, MAX_FOCAL_WIDTHS = 0.05, 50.0  # fx in image widths: a 175° fisheye to a 1° telephoto
 PLAUSIBLE_MEDIAN_DEPTH_M = (0.1, 50.0)  # a camera's median depth, metres: outside it the file's depth_units are wrong
 
 
@@ -98,6 +102,15 @@ class _CameraReader:
             raise self.fail(key, f"expected shape ({want}), found {ds.shape}")
         return ds
 
+    def _check_confidence(self, seen: np.ndarray, field: str) -> None:
+        """The confidence of the pixels with depth is ZED's 0..100 (lower is more trustworthy): NaN, or a value outside
+        it, dropped every pixel (all NaN on the reference: a run "OK" with every camera unconnected, and "sees no
+        usable floor")."""
+        bad = ~((seen >= 0) & (seen <= 100))  # NaN too
+        if bad.any():
+            raise self.fail(field, f"{int(bad.sum())} of the {seen.size} pixels with depth have a confidence that is NaN or "
+                            f"outside ZED's 0..100 (lower is more trustworthy), e.g. {float(seen[bad][0]):g}")
+
     def _check_units(self, depth: np.ndarray, units: str, stated: bool) -> None:
         """Depth in other units than the file says (metres read as millimetres, or the reverse) ended in "no camera
         sees a usable floor": every pixel fell outside the working range. A median no room camera sees is an error."""
@@ -129,9 +142,15 @@ class _CameraReader:
             raise self.fail(
                 "intrinsics", f"principal point ({k[0, 2]:g}, {k[1, 2]:g}) outside the {width}×{height} image (another resolution's intrinsics?)"
             )
+        if not MIN_FOCAL_WIDTHS * width <= k[0, 0] <= MAX_FOCAL_WIDTHS * width or not 0.5 <= k[1, 1] / k[0, 0] <= 2.0:
+            raise self.fail("intrinsics", f"fx {k[0, 0]:g}, fy {k[1, 1]:g} px are no focal lengths of a {width}×{height} depth image "
+                            f"(expected {MIN_FOCAL_WIDTHS:g}..{MAX_FOCAL_WIDTHS:g} image widths, fy within a factor 2 of fx)")
         intrinsics = Intrinsics.from_matrix(k, width, height)
         model = _attr_str(self.group.attrs["model"]) if "model" in self.group.attrs else None
         baseline = self.attr_length("baseline_m")
+        if baseline is not None and not MIN_BASELINE_M <= baseline <= MAX_BASELINE_M:
+            raise self.fail("attribute 'baseline_m'", f"{baseline:g} m is no stereo baseline (expected {MIN_BASELINE_M:g}..{MAX_BASELINE_M:g} m; "
+                            "ZED 2i: 0.12 m): millimetres?")
 
         pooled = self.dataset("pooled_depth", (height, width), required=False)
         raw = self.group.get("raw_frames")
@@ -171,6 +190,8 @@ class _CameraReader:
 
         depth = np.where(np.isfinite(depth) & (depth > 0), depth * np.float32(scale), np.float32(np.nan))
         self._check_units(depth, units, "depth_units" in self.group.attrs)
+        if confidence is not None:
+            self._check_confidence(confidence[np.isfinite(depth)], "pooled_confidence" if conf_ds is not None else "raw_frames/confidence_map")
 
         pose_ds = self.dataset("world_from_camera", (4, 4), required=False)
         world_from_camera = None
