@@ -101,6 +101,8 @@ def load_config(path: str | Path | None) -> dict[str, dict]:
         raise InputError(f"cannot be read ({exc.strerror or exc})", file=path) from None
     except json.JSONDecodeError as exc:
         raise InputError(f"not valid JSON ({exc})", file=path) from None
+    except (ValueError, RecursionError) as exc:  # an integer of thousands of digits; nesting deeper than Python's stack
+        raise InputError(f"not JSON rigcal can read ({type(exc).__name__}: {str(exc)[:120]})", file=path) from None
     if not isinstance(doc, dict) or not all(isinstance(v, dict) for v in doc.values()):
         raise InputError("expected an object with one object per stage name", file=path)
     return doc
@@ -205,7 +207,12 @@ def refine(
     configs = stage_configs(chain, stages, config or {}, config_source)
 
     start_file = None if start_from is None else start_from.source
-    ctx = StageContext(dataset, begin, progress, initial=start if begin is not start else None, start_source=start_file)
+    # The stages work near the world origin: a rig in map coordinates (a UTM northing of 5.4e6 m) lost its
+    # registration's precision in the solvers' normal equations (noise-free 0.8 -> 2.6 mm), so the world is
+    # shifted by whole kilometres in x and z for the stages (each voxel grid's cuts stay where they are) and back.
+    origin = local_origin(begin)
+    ctx = StageContext(dataset, shifted(begin, -origin), progress,
+                       initial=shifted(start, -origin) if begin is not start else None, start_source=start_file)
     conventions = initial_pose_warnings(dataset, start.world_from_camera, init)
     if start_from is not None:
         conventions += convention_warnings({n: p for n, p in begin.world_from_camera.items() if n in start_from.world_from_sensor},
@@ -235,7 +242,7 @@ def refine(
     return RefineResult(
         source=dataset.source,
         initial_rig=start,
-        rig=ctx.rig,
+        rig=shifted(ctx.rig, origin),
         reports=reports,
         warnings=ctx.warnings,
         uncertainty=ctx.uncertainty,
@@ -246,6 +253,23 @@ def refine(
         init_source=None if init is None else init.source,
         start_source=start_file,
     )
+
+
+LOCAL_ORIGIN_STEP_M = 1000.0  # a multiple of every voxel size: the grids cut the world where they did
+
+
+def local_origin(rig: Rig) -> np.ndarray:
+    """Where the stages put the world's origin: the reference camera's x and z, to whole kilometres (height kept)."""
+    x, _, z = rig.world_from_camera[rig.reference][:3, 3]
+    return np.array([np.round(x / LOCAL_ORIGIN_STEP_M), 0.0, np.round(z / LOCAL_ORIGIN_STEP_M)]) * LOCAL_ORIGIN_STEP_M
+
+
+def shifted(rig: Rig, offset: np.ndarray) -> Rig:
+    """``rig`` with every camera moved by ``offset`` (world frame); the same rig when the offset is zero."""
+    if not np.any(offset):
+        return rig
+    move = poses.make_pose(np.eye(3), offset)
+    return rig.with_poses({n: move @ p for n, p in rig.world_from_camera.items()})
 
 
 def _with_poses_of(rig: Rig, calibration: Calibration) -> Rig:

@@ -83,6 +83,15 @@ def nearest_rotation(matrix: np.ndarray) -> np.ndarray:
     return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
+def mean_pose(samples: list[np.ndarray]) -> np.ndarray:
+    """The mean of nearby poses: the chordal mean of their rotations (the rotation nearest the sum of the
+    matrices) and the mean of their centres."""
+    if not samples:
+        raise ValueError("the mean of no poses")
+    rotation = nearest_rotation(np.sum([p[:3, :3] for p in samples], axis=0))
+    return make_pose(rotation, np.mean([p[:3, 3] for p in samples], axis=0))
+
+
 # --- SO(3) / SE(3) exponential maps -------------------------------------------------
 
 

@@ -944,7 +944,8 @@ def test_stage_noise_free_small(noise_free_small):
     assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5
     registered = len([e for e in report.edges if e["status"] != "skipped"])
     assert len([m for m in messages if m.startswith("icp: pair") and "↔" in m]) == registered >= 4
-    assert len([m for m in messages if m.startswith("icp: refining pair")]) == registered  # second round
+    # The second round, once on each voxel grid.
+    assert len([m for m in messages if m.startswith("icp: refining pair")]) == registered * IcpConfig().grid_samples
     assert report.summary["rounds"] == 2
     for edge in report.edges:
         if edge["status"] == "skipped":
@@ -956,6 +957,40 @@ def test_stage_noise_free_small(noise_free_small):
     for name, std in ctx.uncertainty.items():
         assert len(std["rotation_deg"]) == 3 and len(std["translation_mm"]) == 3
     assert report.summary["pairs_accepted"] >= 4
+
+
+def test_last_round_grids_are_offset_along_x_and_z_by_the_voxel_over_their_number():
+    from rigcal_icp.stage import grid_origins
+
+    config = IcpConfig.model_validate({"grid_samples": 4, "band": {"voxel_size": 0.04}})
+    np.testing.assert_allclose(grid_origins(config), [[0, 0, 0], [0.01, 0, 0.01], [0.02, 0, 0.02], [0.03, 0, 0.03]])
+    assert len(grid_origins(IcpConfig.model_validate({"grid_samples": 1}))) == 1
+
+
+def test_last_round_takes_each_camera_s_mean_over_two_voxel_grids():
+    """With two grids the last round's solutions on the world's grid (what one grid alone gives) and on the
+    offset one lie either side of the mean it keeps, each as far as the spread it reports; the grids move a
+    noisy camera by millimetres, not by nothing and not by centimetres."""
+    from rigcal.synth import SynthConfig, generate
+    from rigcal_ground import GroundStage
+
+    scene = generate(SynthConfig(scene="furnished", width=640, height=360, frames=2, seed=1))
+    runs = {}
+    for k in (1, 2):
+        ctx = StageContext(Dataset(scene.initial, scene.observations, Path("synthetic")))
+        GroundStage().run(ctx, GroundStage.Config())
+        runs[k] = (ctx, IcpStage().run(ctx, IcpConfig.model_validate({"grid_samples": k})))
+    (one, one_report), (two, report) = runs[1], runs[2]
+    assert one_report.summary["grid_samples"] == 1 and report.summary["grid_samples"] == 2
+    assert not any("grid_spread" in c for c in one_report.cameras.values())
+    refined = [n for n, c in report.cameras.items() if c.get("status") == "refined"]
+    assert len(refined) == len(scene.truth.names) - 1
+    for name in refined:
+        spread = report.cameras[name]["grid_spread"]
+        turn, shift = poses.motion(two.rig.world_from_camera[name], one.rig.world_from_camera[name])
+        assert shift == pytest.approx(spread["translation_mm"], abs=2e-3), name
+        assert turn == pytest.approx(spread["rotation_deg"], abs=2e-5), name
+    assert 0.1 < max(report.cameras[n]["grid_spread"]["translation_mm"] for n in refined) < 10.0
 
 
 def test_stage_in_gauge_mode_holds_the_reference_yaw_and_position_only(noise_free_small):
@@ -1115,8 +1150,9 @@ def test_gicp_option(noise_free_small):
 @pytest.mark.parametrize("offset", [[0.0, 0.0, 6.0e4], [3.5e5, 0.0, 5.4e6]])
 def test_a_rig_in_map_coordinates_calibrates_as_at_the_origin(noise_free_small, offset):
     """Moved 60 km or 5.4e6 m (a UTM northing) from the world origin, the rig is calibrated as well as at the
-    origin. (A shifted voxel grid samples other points, which moves this small scene's result by 1.5-1.9 mm
-    at 1 km to 1000 km alike.)"""
+    origin: the stages work in a world shifted by whole kilometres. Measured: 0.008° / 0.9 mm at 5.4e6 m and
+    0.007° / 0.9 mm at 60 km (0.010° / 1.1 mm at the origin); worked at 5.4e6 m, the solvers' normal equations
+    lost precision (0.054° / 2.7 mm with one voxel grid, 0.100° / 5.6 mm with two)."""
     import rigcal
 
     scene, _ = noise_free_small
@@ -1126,7 +1162,7 @@ def test_a_rig_in_map_coordinates_calibrates_as_at_the_origin(noise_free_small, 
     back = result.rig.with_poses({n: poses.invert(shift) @ p for n, p in result.rig.world_from_camera.items()})
     errors = evaluate.camera_errors(back, scene.truth)
     worst = evaluate.CameraError(*(max(getattr(e, f) for e in errors.values()) for f in ("rotation_deg", "translation_mm", "gravity_deg", "height_mm")))
-    assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0, worst  # as test_stage_noise_free_small
+    assert worst.rotation_deg < 0.025 and worst.translation_mm < 2.0, worst
     assert worst.gravity_deg < 0.005 and worst.height_mm < 0.5, worst
 
 

@@ -131,3 +131,25 @@ def test_motion_is_the_turn_and_the_centre_displacement(before, w, shift):
     assert rotation_deg == pytest.approx(np.degrees(np.linalg.norm(w)), abs=1e-6)
     assert translation_mm == pytest.approx(1000.0 * np.linalg.norm(shift), abs=1e-6)
     assert poses.motion(turned, before) == pytest.approx((rotation_deg, translation_mm), abs=1e-6)
+
+
+small_rotvec = st.tuples(*(st.floats(-0.05, 0.05, allow_nan=False),) * 3).map(np.array)
+
+
+@given(rigid(), small_rotvec, vec3)
+def test_mean_pose_of_a_symmetric_spread_is_its_centre(centre, w, shift):
+    """Poses turned by ±w about the centre camera's own axes and moved by ±shift average back to it exactly."""
+    plus = poses.make_pose(centre[:3, :3] @ poses.so3_exp(w), centre[:3, 3] + shift)
+    minus = poses.make_pose(centre[:3, :3] @ poses.so3_exp(-w), centre[:3, 3] - shift)
+    np.testing.assert_allclose(poses.mean_pose([plus, minus]), centre, atol=1e-9)
+    np.testing.assert_allclose(poses.mean_pose([centre]), centre, atol=1e-12)
+
+
+@given(st.lists(rigid(), min_size=2, max_size=4), rigid())
+def test_mean_pose_is_rigid_and_moves_with_the_frame(samples, world_from_other):
+    """The mean is a rigid pose, and the mean of poses given in another world frame is the same mean given there."""
+    mean = poses.mean_pose(samples)
+    assert poses.is_rigid(mean)
+    moved = poses.mean_pose([world_from_other @ p for p in samples])
+    if np.linalg.svd(np.sum([p[:3, :3] for p in samples], axis=0))[1][-1] > 1e-3:  # a unique chordal mean
+        np.testing.assert_allclose(moved, world_from_other @ mean, atol=1e-6)

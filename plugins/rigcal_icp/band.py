@@ -163,22 +163,24 @@ def select_band(
 _BITS = 21  # cell indices per axis, counted from the cloud's own lowest cell: 2^21 cells (84 km at 4 cm) of extent
 
 
-def _voxel_keys(points: np.ndarray, size: float) -> np.ndarray:
-    """One int64 per voxel, ordered as the (x, y, z) cell indices; relative to the lowest cell, so a rig far
-    from its world's origin (map coordinates) packs as well as one at it."""
-    cells = np.floor(points / size).astype(np.int64)
+def _voxel_keys(points: np.ndarray, size: float, origin: np.ndarray | None = None) -> np.ndarray:
+    """One int64 per voxel of the grid with a corner at ``origin`` (default the world's), ordered as the (x, y, z)
+    cell indices; relative to the lowest cell, so a rig far from its world's origin (map coordinates) packs as
+    well as one at it."""
+    cells = np.floor((points if origin is None else points - origin) / size).astype(np.int64)
     cells -= cells.min(axis=0)
     if cells.max(initial=0) >= 1 << _BITS:
         raise ValueError(f"a cloud {cells.max() * size:.0f} m across does not fit the voxel keys")
     return (cells[:, 0] << (2 * _BITS)) | (cells[:, 1] << _BITS) | cells[:, 2]
 
 
-def voxel_average(points: np.ndarray, values: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean point and mean values (N,) or (N, k) per occupied voxel, and the voxel's point count."""
+def voxel_average(points: np.ndarray, values: np.ndarray, size: float, origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean point and mean values (N,) or (N, k) per occupied voxel (a grid with a corner at ``origin``), and the
+    voxel's point count."""
     values = np.asarray(values, dtype=float)
     if len(points) == 0:
         return np.zeros((0, 3)), np.zeros((0, *values.shape[1:])), np.zeros(0, dtype=np.int64)
-    _, inverse, counts = np.unique(_voxel_keys(points, size), return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(_voxel_keys(points, size, origin), return_inverse=True, return_counts=True)
     m = len(counts)
     mean = np.empty((m, 3))
     for axis in range(3):
@@ -190,11 +192,11 @@ def voxel_average(points: np.ndarray, values: np.ndarray, size: float) -> tuple[
     return mean, out, counts
 
 
-def voxel_representatives(points: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index of one point per voxel of ``size`` and how many points that voxel holds."""
+def voxel_representatives(points: np.ndarray, size: float, origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Index of one point per voxel of ``size`` (a grid with a corner at ``origin``) and how many points that voxel holds."""
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    _, first, counts = np.unique(_voxel_keys(points, size), return_index=True, return_counts=True)
+    _, first, counts = np.unique(_voxel_keys(points, size, origin), return_index=True, return_counts=True)
     return first, counts
 
 
@@ -274,9 +276,11 @@ def snap_normals(normals: np.ndarray, within_deg: float) -> None:
     normals[vertical] = flat / np.linalg.norm(flat, axis=1, keepdims=True)
 
 
-def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_normals: bool = True) -> BandCloud:
-    """Voxelise a camera's band; with normals, drop non-planar points and thin the floor."""
-    points, values, count = voxel_average(band.points, np.column_stack([band.sigma, band.depth]), voxel_size)
+def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_normals: bool = True,
+                origin: np.ndarray | None = None) -> BandCloud:
+    """Voxelise a camera's band (a grid with a corner at ``origin``, default the world's); with normals, drop
+    non-planar points and thin the floor."""
+    points, values, count = voxel_average(band.points, np.column_stack([band.sigma, band.depth]), voxel_size, origin)
     sigma = pooled_sigma(values[:, 0], count, config.noise_correlation)
     depth = values[:, 1]
     bias = depth_bias(depth, band.focal_baseline, config.depth_bias_px)
@@ -300,15 +304,15 @@ def build_cloud(band: BandPoints, voxel_size: float, config: BandConfig, with_no
     snap_normals(normals, config.snap_normals_deg)
     cloud = BandCloud(points, normals, sigma, bias, np.ones(n), is_floor, band.center, voxel_size)
     cloud = cloud.subset(planar)
-    return thin_floor(cloud, config.floor_subsample)
+    return thin_floor(cloud, config.floor_subsample, origin)
 
 
-def thin_floor(cloud: BandCloud, factor: float) -> BandCloud:
+def thin_floor(cloud: BandCloud, factor: float, origin: np.ndarray | None = None) -> BandCloud:
     """Keep one floor point per cell of ``factor`` voxels; it carries the weight of the cell."""
     if factor <= 1.0 or not cloud.is_floor.any():
         return cloud
     floor = np.flatnonzero(cloud.is_floor)
-    first, counts = voxel_representatives(cloud.points[floor], factor * cloud.voxel_size)
+    first, counts = voxel_representatives(cloud.points[floor], factor * cloud.voxel_size, origin)
     keep = np.zeros(len(cloud), dtype=bool)
     keep[~cloud.is_floor] = True
     keep[floor[first]] = True
@@ -365,8 +369,10 @@ def camera_band(
     return CameraBand(name, raw, [build_cloud(raw, v, config) for v in level_voxels], pooled, floor_y)
 
 
-def band_at(band: CameraBand, world_from_camera: np.ndarray, level_voxels: list[float], config: BandConfig) -> CameraBand:
-    """The same camera's band with the camera at ``world_from_camera``: selected and voxelised again, not pooled again."""
+def band_at(band: CameraBand, world_from_camera: np.ndarray, level_voxels: list[float], config: BandConfig,
+            origin: np.ndarray | None = None) -> CameraBand:
+    """The same camera's band with the camera at ``world_from_camera``: selected and voxelised again (on the grid
+    with a corner at ``origin``), not pooled again."""
     raw = select_band(band.pooled, world_from_camera, config, band.floor_y, band.raw.focal_baseline)
     raw.exact = band.raw.exact
-    return CameraBand(band.name, raw, [build_cloud(raw, v, config) for v in level_voxels], band.pooled, band.floor_y)
+    return CameraBand(band.name, raw, [build_cloud(raw, v, config, origin=origin) for v in level_voxels], band.pooled, band.floor_y)

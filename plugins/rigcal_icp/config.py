@@ -316,3 +316,13 @@ class IcpConfig(_Strict):
         "put the cameras and registers every pair once more, fine stage only (a pair corrected by several degrees is "
         "measured again where it ends up)",
     )
+    grid_samples: int = Field(
+        2,
+        ge=1,
+        le=8,
+        description="the last round (of two or more) registers every pair on this many voxel grids, each offset from "
+        "the one before by the finest voxel over this number along x and z, solves the pose graph on each and takes "
+        "the mean pose of every camera: which voxels a camera's points fall into moves it by a few millimetres "
+        "(bare room 14.8-19.3 mm over four grids, corridor 32.6-48.9 mm), so that where a run starts matters less "
+        "(1 = the world's grid alone)",
+    )

@@ -7,6 +7,7 @@ pose graph with the reference fixed and a soft pitch/roll prior.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -74,6 +75,28 @@ def _leave_at_initial(ctx: StageContext, names: list[str]) -> None:
         ctx.set_pose(name, carry @ ctx.initial.world_from_camera[name])
 
 
+def grid_origins(config: IcpConfig) -> list[np.ndarray]:
+    """The corners of the last round's voxel grids: the world's, then each offset by the finest voxel over their
+    number along x and z (the floor's height in its cells stays as it is; a grid with the floor at a cell centre
+    was worse)."""
+    k = config.grid_samples
+    return [np.array([1.0, 0.0, 1.0]) * config.band.voxel_size * j / k for j in range(k)]
+
+
+def _mean_result(results: list[posegraph.GraphResult]) -> tuple[posegraph.GraphResult, dict[str, tuple[float, float]]]:
+    """The first grid's result with every camera it solved at its mean pose over the grids that solved it too, and
+    how far the farthest of those lay from that mean (degrees, millimetres). The uncertainties stay the first
+    grid's: the grids sample the same data."""
+    first = results[0]
+    mean, spread = dict(first.poses), {}
+    for name in first.solved:
+        each = [r.poses[name] for r in results if name in r.solved]
+        mean[name] = poses.mean_pose(each)
+        turns, shifts = zip(*(poses.motion(mean[name], p) for p in each))
+        spread[name] = (max(turns), max(shifts))
+    return dataclasses.replace(first, poses=mean), spread
+
+
 def _check_start(ctx: StageContext, config: IcpConfig) -> None:
     """A run started elsewhere must start in the initial calibration's world: each camera within what a refinement
     of it can move a camera (:func:`motion_bound`, the reference's lever arm included), both levelled. A start in
@@ -130,25 +153,28 @@ class IcpStage:
         # Round 1 registers the bands where the ground stage put the cameras; each later round builds
         # them again where the last pose graph put them and registers every pair once more, fine stage
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
-        solved, outcomes, unmoved, last = ground, [], set(), None
+        # The last of several rounds does so on `grid_samples` voxel grids and takes each camera's mean pose.
+        solved, outcomes, unmoved, last, spread = ground, [], set(), None, {}  # spread: over the last round's grids
         for round_ in range(1, config.rounds + 1):
-            if round_ > 1:
-                ctx.progress(f"icp: near-floor bands where round {round_ - 1} put the cameras")
-                voxels = [f * config.band.voxel_size for f in config.fine.levels]
-                moved = in_parallel(lambda b: band_at(b, solved[b.name], voxels, config.band), list(bands.values()))
-                inputs = {b.name: self._inputs(b, config, coarse=False) for b in moved}
-            applied_to = partial(_applied, ground=ground, solved=solved)
-            outcomes = self._register(ctx, inputs, pairs, config, outcomes, unmoved, [applied_to(p) for p in pairs])
-            self._reconnect(ctx, inputs, pairs, outcomes, skipped, config, applied_to if round_ > 1 else None)
-            measured_at = solved
-            ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
-            accepted = [o for o in outcomes if o.accepted]
-            edges = [o.edge(measured_at[o.pair.source], measured_at[o.pair.target]) for o in accepted]
-            result = posegraph.solve(ground, rig.reference, edges, config.graph, priors, start=measured_at)
+            origins = grid_origins(config) if round_ > 1 and round_ == config.rounds else [None]
+            measured_at, previous, before = solved, outcomes, (list(pairs), list(skipped))
+            samples = []
+            for k, origin in enumerate(origins):
+                if round_ > 1:
+                    grid = f" (voxel grid {k + 1} of {len(origins)})" if len(origins) > 1 else ""
+                    ctx.progress(f"icp: near-floor bands where round {round_ - 1} put the cameras{grid}")
+                    voxels = [f * config.band.voxel_size for f in config.fine.levels]
+                    moved = in_parallel(lambda b: band_at(b, solved[b.name], voxels, config.band, origin), list(bands.values()))
+                    inputs = {b.name: self._inputs(b, config, coarse=False) for b in moved}
+                # Each grid from the same pairs: a pair one of them joins in place of a rejected one is its own.
+                on_pairs, on_skipped = (pairs, skipped) if k == 0 else (list(before[0]), list(before[1]))
+                samples.append(self._measure(ctx, inputs, on_pairs, on_skipped, config, previous, unmoved, ground, solved, priors, round_))
+            result, outcomes, accepted = samples[0]
+            result, sampled = _mean_result([r for r, _, _ in samples]) if len(samples) > 1 else (result, {})
             if last is not None and self._unsettled(ctx, last[0], result, round_):
                 result, outcomes, accepted, skipped = last
                 break
-            last = (result, outcomes, accepted, list(skipped))
+            last, spread = (result, outcomes, accepted, list(skipped)), sampled
             rounds_used = round_
             solved = result.poses
             unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
@@ -173,6 +199,9 @@ class IcpStage:
                 o.pair.target,
             )
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
+        for name, (turn, shift) in spread.items():
+            if report.cameras.get(name, {}).get("status") == "refined":
+                report.cameras[name]["grid_spread"] = {"rotation_deg": round(turn, 5), "translation_mm": round(shift, 3)}
         if ctx.initial is not None:  # started elsewhere: what no edge ties stays where the prior holds it
             _leave_at_initial(ctx, report.failed)
         self._report_edges(report, outcomes, accepted, result, skipped)
@@ -187,6 +216,7 @@ class IcpStage:
             "pairs_skipped": len(skipped),
             "method": config.fine.method,
             "rounds": rounds_used,
+            "grid_samples": config.grid_samples if spread else 1,
             "graph_iterations": result.iterations,
             "graph_converged": result.converged,
             "pair_seconds": round(sum(o.seconds for o in outcomes), 3),
@@ -214,6 +244,19 @@ class IcpStage:
             worst,
         )
         return True
+
+    def _measure(self, ctx: StageContext, inputs: dict[str, PairInputs], pairs: list[Pair], skipped: list[Skipped],
+                 config: IcpConfig, previous: list[PairOutcome], unmoved: set[str], ground: dict[str, np.ndarray],
+                 solved: dict[str, np.ndarray], priors: posegraph.Priors, round_: int):
+        """Register every pair on ``inputs`` (the bands where ``solved`` puts the cameras) and solve the pose graph:
+        the graph's result, every pair's outcome and the accepted ones."""
+        applied_to = partial(_applied, ground=ground, solved=solved)
+        outcomes = self._register(ctx, inputs, pairs, config, previous, unmoved, [applied_to(p) for p in pairs])
+        self._reconnect(ctx, inputs, pairs, outcomes, skipped, config, applied_to if round_ > 1 else None)
+        ctx.progress(f"icp: pose graph, round {round_} of {config.rounds}")
+        accepted = [o for o in outcomes if o.accepted]
+        edges = [o.edge(solved[o.pair.source], solved[o.pair.target]) for o in accepted]
+        return posegraph.solve(ground, ctx.rig.reference, edges, config.graph, priors, start=solved), outcomes, accepted
 
     @staticmethod
     def _register(
