@@ -23,6 +23,27 @@ def natural_key(text: str) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", text)]
 
 
+# Plausible focal lengths and stereo baselines: a value outside is another unit or another camera's figure (a
+# baseline of 120 "m" is millimetres, and was used, 0.08° -> 0.20°; fx 1e300 dropped the camera as "no floor").
+MIN_FOCAL_WIDTHS, MAX_FOCAL_WIDTHS = 0.05, 50.0  # fx in image widths: a 168° fisheye to a 1° telephoto
+MIN_BASELINE_M, MAX_BASELINE_M = 0.01, 2.0
+
+
+def implausible_focal(fx: float, fy: float, width: int, height: int) -> str | None:
+    """Why fx, fy (pixels) are no focal lengths of a ``width``×``height`` image, or None."""
+    if MIN_FOCAL_WIDTHS * width <= fx <= MAX_FOCAL_WIDTHS * width and 0.5 <= fy / fx <= 2.0:
+        return None
+    return (f"fx {fx:g}, fy {fy:g} px are no focal lengths of a {width}×{height} depth image (expected "
+            f"{MIN_FOCAL_WIDTHS:g}..{MAX_FOCAL_WIDTHS:g} image widths, fy within a factor 2 of fx)")
+
+
+def implausible_baseline(baseline_m: float) -> str | None:
+    """Why a stereo baseline (metres) is none, or None."""
+    if MIN_BASELINE_M <= baseline_m <= MAX_BASELINE_M:
+        return None
+    return f"{baseline_m:g} m is no stereo baseline (expected {MIN_BASELINE_M:g}..{MAX_BASELINE_M:g} m; ZED 2i: 0.12 m): millimetres?"
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics; pixel (u, v) has its centre at (u, v)."""

@@ -15,16 +15,12 @@ import numpy as np
 from .. import poses
 from ..errors import InputError
 from ..pooling import pool_confidence, pool_median
-from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor, natural_key, no_depth_warning
+from ..rig import Dataset, DepthObservation, Intrinsics, Rig, Sensor, implausible_baseline, implausible_focal, natural_key, no_depth_warning
 from .atomic import atomic_path
 
 FORMAT = "depth"
 VERSION = 1
 UNIT_SCALE = {"meters": 1.0, "millimeters": 1e-3}
-# Plausible stereo baselines and focal lengths: a value outside is another unit or another camera's figure (a
-# baseline of 120 "m" is millimetres, and was used, 0.08° -> 0.20°; fx 1e300 dropped the camera as "no floor").
-MIN_BASELINE_M, MAX_BASELINE_M = 0.01, 2.0
-MIN_FOCAL_WIDTHS, MAX_FOCAL_WIDTHS = 0.05, 50.0  # fx in image widths: a 175° fisheye to a 1° telephoto
 PLAUSIBLE_MEDIAN_DEPTH_M = (0.1, 50.0)  # a camera's median depth, metres: outside it the file's depth_units are wrong
 
 
@@ -142,15 +138,13 @@ class _CameraReader:
             raise self.fail(
                 "intrinsics", f"principal point ({k[0, 2]:g}, {k[1, 2]:g}) outside the {width}×{height} image (another resolution's intrinsics?)"
             )
-        if not MIN_FOCAL_WIDTHS * width <= k[0, 0] <= MAX_FOCAL_WIDTHS * width or not 0.5 <= k[1, 1] / k[0, 0] <= 2.0:
-            raise self.fail("intrinsics", f"fx {k[0, 0]:g}, fy {k[1, 1]:g} px are no focal lengths of a {width}×{height} depth image "
-                            f"(expected {MIN_FOCAL_WIDTHS:g}..{MAX_FOCAL_WIDTHS:g} image widths, fy within a factor 2 of fx)")
+        if why := implausible_focal(k[0, 0], k[1, 1], width, height):
+            raise self.fail("intrinsics", why)
         intrinsics = Intrinsics.from_matrix(k, width, height)
         model = _attr_str(self.group.attrs["model"]) if "model" in self.group.attrs else None
         baseline = self.attr_length("baseline_m")
-        if baseline is not None and not MIN_BASELINE_M <= baseline <= MAX_BASELINE_M:
-            raise self.fail("attribute 'baseline_m'", f"{baseline:g} m is no stereo baseline (expected {MIN_BASELINE_M:g}..{MAX_BASELINE_M:g} m; "
-                            "ZED 2i: 0.12 m): millimetres?")
+        if baseline is not None and (why := implausible_baseline(baseline)):
+            raise self.fail("attribute 'baseline_m'", why)
 
         pooled = self.dataset("pooled_depth", (height, width), required=False)
         raw = self.group.get("raw_frames")

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...errors import InputError
-from ...rig import Intrinsics
+from ...rig import Intrinsics, implausible_focal
 from .schemas import FOX_INFO, ROS_INFO
 
 if TYPE_CHECKING:
@@ -120,6 +120,8 @@ def camera_intrinsics(p: Pass, fid: str, name: str, topic: str, width: int, heig
     fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     if fx <= 0 or fy <= 0 or cx <= 0 or cy <= 0:
         raise InputError(f"k has fx, fy, cx, cy = {fx}, {fy}, {cx}, {cy} (uncalibrated camera?)", file=path, camera=name, field=field_)
+    if why := implausible_focal(fx, fy, info.width or width, info.height or height):
+        raise InputError(f"k: {why}", file=path, camera=name, field=field_)
     ks = {tuple(i.k) for i in same}
     if len(ks) > 1:
         p.box.warnings.append(f"camera '{name}': {field_}: k changes during the recording ({len(ks)} versions): using the last")
