@@ -389,7 +389,7 @@ def render(cases: list[Case], quick: bool, validation: list[dict] | None = None,
         "",
         f"**Machine:** {machine(started_index, ended_index)}.",
         "",
-        *([f"Run again with later code after the full run (`bench/run.py --from-results … --rerun …`): {_reran_text(reran, reran_at or {})}.", ""]
+        *([f"Run again after the full run (`bench/run.py --from-results … --rerun …`): {_reran_text(reran, reran_at or {})}.", ""]
           if reran else []),
         "The *speed index* is the best of 3 runs of a fixed single-core Python loop on the machine that day: the",
         "same virtual machine type is not equally fast every day, so times from different runs compare only relative to it.",
@@ -692,7 +692,11 @@ def render_targets(cases: list[Case]) -> list[str]:
               "  bare-room ratios all came within 0.99–1.04× (bare from 1°/2.5 cm 1.27× → 1.00×), but the corridor got",
               "  worse from both starts (1°/2.5 cm 45.8 → 59.9 mm, 3°/10 cm 37.5 → 54.4 mm, seed 4 from 1°/2.5 cm",
               "  24.6 → 35.3 mm) and furnished from 1°/2.5 cm went 0.102° → 0.149°: which points are sampled moves",
-              "  these results by as much as where the registration starts.",
+              "  these results by as much as where the registration starts. Since 2eca1aa the last round registers on",
+              "  two world grids half a voxel apart and keeps each camera's mean pose (`grid_samples`, the spread is",
+              "  reported per camera): over 11 of these scenes the worst ratio of the two starts (same prior) went from",
+              "  1.95× to 1.43× (bare seed 1 1.22× → 1.02×, corridor seed 1 1.33× → 0.96×), the errors unchanged on",
+              "  average (the sum of the worst translations 315.6 → 312.9 mm).",
               "- **Corridor basin (1.2×)**: the cameras near the reference share only the floor and one box face, so the",
               "  along-corridor offset is barely observed, and cameras on opposite sides see opposite walls, so the offset",
               "  across the corridor between the two sides can be unobserved altogether (seeds 2 and 4) and the far side's",
@@ -719,7 +723,7 @@ def render_targets(cases: list[Case]) -> list[str]:
               "- **8× faster than the recipe**: the recipe here shares rigcal's own reading, ground stage and band",
               "  extraction, and a whole process spends 0.5–1 s outside the computation (interpreter, imports, the",
               "  report); rigcal's own computation is two registration rounds (the second measures every pair again",
-              "  where the first pose graph put it), which buys the basin rows above.",
+              "  where the first pose graph put it, on two voxel grids), which buys the basin rows above.",
               *_speed_budget(cases),
               "- **Times** depend on how fast the machine is that day (the speed index in the Machine line): compare runs",
               "  only relative to it, and even then only roughly. The 5 s target was met at 5ac62c6 (speed index 0.71, the",
@@ -850,9 +854,14 @@ def _reran_text(reran: list[str], reran_at: dict[str, str]) -> str:
 
 
 def _head_commit() -> str:
-    """The commit of the code being measured, ``-dirty`` if the tree has changes (empty outside a git checkout)."""
-    out = subprocess.run(["git", "describe", "--always", "--dirty", "--exclude=*"], cwd=HERE, capture_output=True, text=True)
-    return out.stdout.strip() if out.returncode == 0 else ""
+    """The commit of the code being measured, ``-dirty`` if the tree has changes outside docs/ (which the bench
+    writes itself: a rerun after a full run is of the same code), empty outside a git checkout."""
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=HERE, capture_output=True, text=True)
+    if out.returncode != 0:
+        return ""
+    changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs"], cwd=ROOT,
+                             capture_output=True, text=True).stdout.strip()
+    return out.stdout.strip() + ("-dirty" if changed else "")
 
 
 def save_results(path: Path, cases: list[Case], results: dict) -> None:
