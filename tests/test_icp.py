@@ -982,15 +982,15 @@ def test_last_round_takes_each_camera_s_mean_over_two_voxel_grids():
         runs[k] = (ctx, IcpStage().run(ctx, IcpConfig.model_validate({"grid_samples": k})))
     (one, one_report), (two, report) = runs[1], runs[2]
     assert one_report.summary["grid_samples"] == 1 and report.summary["grid_samples"] == 2
-    assert not any("grid_spread" in c for c in one_report.cameras.values())
+    assert not any("grid_spread_mm" in c for c in one_report.cameras.values())
     refined = [n for n, c in report.cameras.items() if c.get("status") == "refined"]
     assert len(refined) == len(scene.truth.names) - 1
     for name in refined:
-        spread = report.cameras[name]["grid_spread"]
+        entry = report.cameras[name]
         turn, shift = poses.motion(two.rig.world_from_camera[name], one.rig.world_from_camera[name])
-        assert shift == pytest.approx(spread["translation_mm"], abs=2e-3), name
-        assert turn == pytest.approx(spread["rotation_deg"], abs=2e-5), name
-    assert 0.1 < max(report.cameras[n]["grid_spread"]["translation_mm"] for n in refined) < 10.0
+        assert shift == pytest.approx(entry["grid_spread_mm"], abs=2e-3), name
+        assert turn == pytest.approx(entry["grid_spread_deg"], abs=2e-5), name
+    assert 0.1 < max(report.cameras[n]["grid_spread_mm"] for n in refined) < 10.0
 
 
 def test_stage_in_gauge_mode_holds_the_reference_yaw_and_position_only(noise_free_small):

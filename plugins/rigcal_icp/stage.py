@@ -201,7 +201,8 @@ class IcpStage:
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
         for name, (turn, shift) in spread.items():
             if report.cameras.get(name, {}).get("status") == "refined":
-                report.cameras[name]["grid_spread"] = {"rotation_deg": round(turn, 5), "translation_mm": round(shift, 3)}
+                # How far the farthest grid's pose lay from the mean: what the voxel sampling alone moves it by.
+                report.cameras[name].update({"grid_spread_deg": round(turn, 5), "grid_spread_mm": round(shift, 3)})
         if ctx.initial is not None:  # started elsewhere: what no edge ties stays where the prior holds it
             _leave_at_initial(ctx, report.failed)
         self._report_edges(report, outcomes, accepted, result, skipped)
