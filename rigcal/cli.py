@@ -101,7 +101,7 @@ def _print_errors(errors: dict, title: str) -> None:
 
 
 def _print_result(result, written: dict) -> None:
-    table = Table(title=f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}")
+    table = Table(title=_e(f"rigcal: stages {' → '.join(result.stages)}, reference {result.rig.reference}"))
     for col in ("camera", "rotation Δ (°)", "translation Δ (mm)", "σ rot, worst axis (°)", "σ trans, worst axis (mm)", "flags"):
         table.add_column(col, justify="left" if col in ("camera", "flags") else "right", overflow="fold")  # wrapped, not cut
     for name in result.rig.names:
@@ -298,7 +298,7 @@ def validate(
         return
     dataset = read_dataset(input)
     result = run_validate(dataset, cal, stage=stage, progress=_progress_printer(not quiet))
-    table = Table(title=f"validation of {calibration} on {input}")
+    table = Table(title=_e(f"validation of {calibration} on {input}"))
     for col in ("camera", "correction (°)", "correction (mm)", "floor tilt (°)", "floor height (mm)", "verdict"):
         table.add_column(col, justify="left" if col in ("camera", "verdict") else "right", overflow="fold")
     for name, c in result.cameras.items():
@@ -597,7 +597,7 @@ def stages() -> None:
 
     for name, cls in available_stages().items():
         requires = ", ".join(getattr(cls, "requires", ())) or "–"
-        out.print(f"[bold]{name}[/bold] (after: {requires}) — {cls.summary}  [dim]{cls.__module__}[/dim]")
+        out.print(f"[bold]{_e(name)}[/bold] (after: {_e(requires)}) — {_e(cls.summary)}  [dim]{_e(cls.__module__)}[/dim]")
     for name, why in broken_stages().items():
         out.print(f"[red]{_e(name)}[/red] could not be loaded: {_e(str(why))}")
 

@@ -49,6 +49,10 @@ class InputError(Exception):
         return cls(message, file=file, field=where or None)
 
 
+class NoDepthInWindow(InputError):
+    """A time window of a recording holds no depth frame of any camera: nothing was recorded there to check."""
+
+
 class CalibrationError(Exception):
     """The input was valid but no calibration can be made from it."""
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .errors import CalibrationError, InputError, told
+from .errors import CalibrationError, InputError, NoDepthInWindow, told
 from .evaluate import AXES
 from .io.atomic import write_texts
 from .io.calibration import Calibration
@@ -51,7 +51,8 @@ class Replay:
 
     def to_json(self) -> dict:
         return validation_document(self.moved, self.unchecked, self.warnings, not_checked_along=self.blind,
-                                   checked_to_s=self.checked_to_s, duration_s=self.duration_s, windows=self.windows)
+                                   not_checked_after=self.not_checked_after, checked_to_s=self.checked_to_s,
+                                   duration_s=self.duration_s, windows=self.windows)
 
 
 class FirstSeen(NamedTuple):
@@ -355,6 +356,7 @@ def replay_validate(
     # Small epsilon so the last frame falls inside the last window.
     spans = time_windows(duration + 1e-6, window_s, windows)
     results, warnings, first, errors, snapshots, undos = [], [], {}, [], {}, {}
+    last_with_depth = None  # the start of the last window with depth frames of some camera
     cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read
     for i, (start, end) in enumerate(spans):
         if progress:
@@ -363,9 +365,12 @@ def replay_validate(
             dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False, cache=cache)
             v = validate(dataset, calibration, tol, stage=stage, snapshot=False)  # judged on its change between windows
         except (InputError, CalibrationError) as exc:  # e.g. no camera has depth in it
+            if not isinstance(exc, NoDepthInWindow):
+                last_with_depth = start
             errors.append(exc)
             warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {told(exc)}")
             continue
+        last_with_depth = start
         for w in dataset.warnings + v.warnings:
             if w not in warnings:
                 warnings.append(w)
@@ -426,11 +431,12 @@ def replay_validate(
         warnings.append(f"no window of the recording that could be checked has frames of camera(s) {', '.join(missing)} of the "
                         "calibration: they are unchecked")
         unchecked += missing
-    # A move shows in every window after it, so a camera the last window checked was checked over the whole
-    # recording; one it did not check (the window skipped, or the camera not in it, or unchecked there) may have
-    # moved after the last window that did, unseen. It held up to there, and is unchecked after: the reference
+    # A move shows in every window after it, so a camera the last window with depth checked was checked over the
+    # whole recording; one it did not check (the window skipped, or the camera not in it, or unchecked there) may
+    # have moved after the last window that did, unseen. It held up to there, and is unchecked after: the reference
     # unplugged at 0.3 s of 0.6 s hid a 1° knock of cam1 at 0.3 s, and the replay said the calibration holds.
-    final = results[-1] if results[-1]["start_s"] == round(spans[-1][0], 3) else None
+    # Windows after the last depth frame (other topics running on) hold nothing to check.
+    final = results[-1] if last_with_depth is not None and results[-1]["start_s"] == round(last_with_depth, 3) else None
     not_checked_after = {}
     for name in (n for n in names if n in first and n not in moved and n not in unchecked):
         if final is None or not _checked_in(final, name):

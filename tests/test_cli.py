@@ -313,6 +313,9 @@ def test_brackets_in_paths_and_messages_print_as_they_are(rig_files, tmp_path, c
     assert main(["synth", str(tmp_path / "s"), "--width", "320", "--height", "180", "--frames", "1"]) == 0
     code, out, err = run(["refine", tmp_path / "s" / "scene.h5", "--stage", "ground", "-q", "-o", tmp_path / "out[/x]"], capsys)
     assert code == 0 and "out[/x]" in " ".join(out.split()), out
+    calibration = tmp_path / "out[" / "x]" / "calibration.json"
+    code, out, err = run(["validate", tmp_path / "s" / "scene.h5", "--calibration", calibration, "--stage", "ground", "-q"], capsys)
+    assert code in (0, 1) and "out[/x]" in " ".join(out.split()) and "Traceback" not in err, (out, err)
 
 
 def test_a_camera_whose_confidence_leaves_no_pixel_is_told_so(tmp_path, capsys):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -991,6 +992,33 @@ def test_last_round_takes_each_camera_s_mean_over_two_voxel_grids():
         assert shift == pytest.approx(entry["grid_spread_mm"], abs=2e-3), name
         assert turn == pytest.approx(entry["grid_spread_deg"], abs=2e-5), name
     assert 0.1 < max(report.cameras[n]["grid_spread_mm"] for n in refined) < 10.0
+
+
+def test_grids_that_used_other_edges_are_not_averaged(noise_free_small, monkeypatch):
+    """A borderline edge accepted on one grid and rejected on the other: the mean would rest on an edge the report
+    calls rejected, so only the first grid's poses are kept, and a warning names the edge."""
+    scene, levelled = noise_free_small
+    measure, calls = IcpStage._measure, []
+
+    def second_grid_rejects_an_edge(self, *args, **kwargs):
+        result, outcomes, accepted = measure(self, *args, **kwargs)
+        calls.append(accepted[0].pair)
+        if len(calls) == 3:  # round 2, the offset grid: its graph throws out the first accepted edge
+            result = dataclasses.replace(result, rejected=[0])
+        return result, outcomes, accepted
+
+    one = levelled()
+    IcpStage().run(one, IcpConfig.model_validate({"grid_samples": 1}))
+    monkeypatch.setattr(IcpStage, "_measure", second_grid_rejects_an_edge)
+    two = levelled()
+    report = IcpStage().run(two, IcpConfig())
+    assert len(calls) == 3 and report.summary["grid_samples"] == 1
+    assert not any("grid_spread_mm" in c for c in report.cameras.values())
+    for name in scene.truth.names:
+        np.testing.assert_array_equal(two.rig.world_from_camera[name], one.rig.world_from_camera[name])
+    pair = calls[2]
+    assert any(f"disagree on which edges hold ({pair.source} ↔ {pair.target}" in w.message and "first grid's poses are kept" in w.message
+               for w in two.warnings), [w.message for w in two.warnings]
 
 
 def test_stage_in_gauge_mode_holds_the_reference_yaw_and_position_only(noise_free_small):

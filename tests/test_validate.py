@@ -603,6 +603,10 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
             from rigcal.errors import InputError
 
             raise InputError("reference camera 'cam0' is not in the data", file="rec.mcap")
+        if window == "empty":  # no depth frames at all: other topics ran on after the last one
+            from rigcal.errors import NoDepthInWindow
+
+            raise NoDepthInWindow("no depth frames in the time window", file="rec.mcap")
         refined, blind = window if isinstance(window, tuple) else (window, set())
         cameras = {}
         for name, pose in refined.items():
@@ -810,5 +814,10 @@ def test_a_replay_whose_last_windows_cannot_be_checked_does_not_hold(monkeypatch
     assert not replay.holds and not replay.moved
     assert replay.not_checked_after == {"cam0": 0.5, "cam1": 0.5, "cam2": 0.5} and sorted(replay.unchecked) == ["cam0", "cam1", "cam2"]
     assert replay.to_json()["verdict"] == "unchecked"
+    assert replay.to_json()["not_checked_after"] == {"cam0": 0.5, "cam1": 0.5, "cam2": 0.5}
     # A skipped window in the middle hides nothing: a move shows in every window after it.
     assert _replayed(monkeypatch, before, [before, None, before, before], full=True).holds
+    # Nor do windows after the last depth frame (a /tf_static 0.3 s after it): nothing was recorded there. One
+    # that cannot be checked for another reason before them still counts.
+    assert _replayed(monkeypatch, before, [before, before, "empty", "empty"], full=True).holds
+    assert not _replayed(monkeypatch, before, [before, None, "empty", "empty"], full=True).holds

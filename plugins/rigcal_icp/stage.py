@@ -83,6 +83,11 @@ def grid_origins(config: IcpConfig) -> list[np.ndarray]:
     return [np.array([1.0, 0.0, 1.0]) * config.band.voxel_size * j / k for j in range(k)]
 
 
+def _used_edges(result: posegraph.GraphResult, accepted: list[PairOutcome]) -> frozenset[tuple[str, str]]:
+    """The pairs whose edges a pose graph used: accepted by their registration, kept by its consistency test."""
+    return frozenset((o.pair.source, o.pair.target) for k, o in enumerate(accepted) if k not in result.rejected)
+
+
 def _mean_result(results: list[posegraph.GraphResult]) -> tuple[posegraph.GraphResult, dict[str, tuple[float, float]]]:
     """The first grid's result with every camera it solved at its mean pose over the grids that solved it too, and
     how far the farthest of those lay from that mean (degrees, millimetres). The uncertainties stay the first
@@ -155,6 +160,7 @@ class IcpStage:
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
         # The last of several rounds does so on `grid_samples` voxel grids and takes each camera's mean pose.
         solved, outcomes, unmoved, last, spread = ground, [], set(), None, {}  # spread: over the last round's grids
+        grids = (1, 1, [])  # grids averaged, grids registered, the edges on which they differ
         for round_ in range(1, config.rounds + 1):
             origins = grid_origins(config) if round_ > 1 and round_ == config.rounds else [None]
             measured_at, previous, before = solved, outcomes, (list(pairs), list(skipped))
@@ -170,11 +176,17 @@ class IcpStage:
                 on_pairs, on_skipped = (pairs, skipped) if k == 0 else (list(before[0]), list(before[1]))
                 samples.append(self._measure(ctx, inputs, on_pairs, on_skipped, config, previous, unmoved, ground, solved, priors, round_))
             result, outcomes, accepted = samples[0]
-            result, sampled = _mean_result([r for r, _, _ in samples]) if len(samples) > 1 else (result, {})
+            # Only the grids whose pose graph used the same edges as the first's are averaged: the first grid's
+            # edges are the ones reported (a corridor's cam1-cam2 at fitness 0.106 on one grid, 0.133 on the other,
+            # against a limit of 0.12, moved cam1 by 5.5 mm while the report called the edge rejected).
+            used = _used_edges(result, accepted)
+            agreeing = [r for r, _, acc in samples if _used_edges(r, acc) == used]
+            differ = sorted({e for r, _, acc in samples for e in _used_edges(r, acc) ^ used})
+            result, sampled = _mean_result(agreeing) if len(agreeing) > 1 else (result, {})
             if last is not None and self._unsettled(ctx, last[0], result, round_):
                 result, outcomes, accepted, skipped = last
                 break
-            last, spread = (result, outcomes, accepted, list(skipped)), sampled
+            last, spread, grids = (result, outcomes, accepted, list(skipped)), sampled, (len(agreeing), len(samples), differ)
             rounds_used = round_
             solved = result.poses
             unmoved = {n for n in rig.names if np.array_equal(solved[n], measured_at[n])}
@@ -198,6 +210,13 @@ class IcpStage:
                 o.pair.source,
                 o.pair.target,
             )
+        if grids[2]:
+            pairs_text = ", ".join(f"{a} ↔ {b}" for a, b in grids[2])
+            kept = ("the first grid's poses are kept" if grids[0] == 1 else
+                    f"the poses are the mean of the {grids[0]} of {grids[1]} grids that used the same edges as the first")
+            ctx.warn(STAGE, f"the voxel grids of the last round disagree on which edges hold ({pairs_text}: accepted on some "
+                     f"grids, rejected on others, a borderline edge); {kept}, whose edges are reported",
+                     *sorted({n for e in grids[2] for n in e}))
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
         for name, (turn, shift) in spread.items():
             if report.cameras.get(name, {}).get("status") == "refined":
@@ -217,7 +236,7 @@ class IcpStage:
             "pairs_skipped": len(skipped),
             "method": config.fine.method,
             "rounds": rounds_used,
-            "grid_samples": config.grid_samples if spread else 1,
+            "grid_samples": grids[0] if spread else 1,
             "graph_iterations": result.iterations,
             "graph_converged": result.converged,
             "pair_seconds": round(sum(o.seconds for o in outcomes), 3),

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ...errors import InputError
+from ...errors import InputError, NoDepthInWindow
 from .cameras import camera_names, choose_depth_topics
 from .checks import check_usable
 from .collect import Pass
@@ -109,7 +109,7 @@ def iter_frame_sets(
         }
         stamps = {n: stamps[n] for n in sorted(stamps, key=natural_key) if stamps[n].size}
         if not stamps:
-            raise InputError(f"no depth frames in the time window {window.text} ({span_text(box)})", file=path)
+            raise NoDepthInWindow(f"no depth frames in the time window {window.text} ({span_text(box)})", file=path)
         ref = reference or next(iter(stamps))
         if ref not in stamps:
             raise InputError(f"unknown reference camera (cameras with frames: {', '.join(stamps)})", file=path, camera=ref)

@@ -62,7 +62,7 @@ from pathlib import Path
 import numpy as np
 
 from ... import poses
-from ...errors import InputError
+from ...errors import InputError, NoDepthInWindow
 from ...pooling import pool_confidence, pool_median
 from ...rig import Dataset, DepthObservation, Rig, Sensor, no_depth_warning
 from .cameras import camera_intrinsics, camera_names, choose_depth_topics, unused_depth
@@ -154,7 +154,7 @@ def read_mcap(
             topics_of[name] = topic
             all_stamps[name] = np.sort(np.array([s for s, _ in p.stamps[(fid, topic)]], dtype=np.int64))
         if not sensors:
-            raise InputError(with_health(box, f"no depth frames in the time window {window.text} ({span_text(box)})"), file=path)
+            raise NoDepthInWindow(with_health(box, f"no depth frames in the time window {window.text} ({span_text(box)})"), file=path)
         p.frames.clear()
         p.confidence.clear()
         # numpy's sorts release the GIL: pool two cameras at a time (as rigcal.synth does).
