@@ -10,6 +10,7 @@ own validated config section (``config={"icp": {...}}``).
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -218,7 +219,7 @@ def refine(
         conventions += convention_warnings({n: p for n, p in begin.world_from_camera.items() if n in start_from.world_from_sensor},
                                            source=f"the starting calibration {start_from.source or ''}".rstrip())
     for message in dataset.warnings + conventions:
-        ctx.warn("input", message)
+        ctx.warn("input", message, *named_cameras(message, dataset.rig.names))
     # (A camera --init has and the input does not is no concern: a calibration of the whole rig, a recording of part.)
     for given, unnamed, then in (
         (init, "the initial calibration", "from the input's own poses, which must be in the same world frame as the others'"),
@@ -253,6 +254,13 @@ def refine(
         init_source=None if init is None else init.source,
         start_source=start_file,
     )
+
+
+def named_cameras(message: str, names: list[str]) -> list[str]:
+    """The cameras of the rig a reader's warning names ("camera 'cam1': ..."), for calibration.json's warnings: a
+    reader's warnings are text, and a machine reader could not tell which camera one was about."""
+    said = set(re.findall(r"camera '([^']+)'", message))
+    return [n for n in names if n in said]
 
 
 LOCAL_ORIGIN_STEP_M = 1000.0  # a multiple of every voxel size: the grids cut the world where they did

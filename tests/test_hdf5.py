@@ -181,6 +181,8 @@ def test_a_camera_with_no_valid_depth_is_a_warning_not_the_end(tmp_path):
     np.testing.assert_array_equal(result.rig.world_from_camera["cam2"], dataset.rig.world_from_camera["cam2"])
     assert "no_floor" in result.flags["cam2"] and any("cam2" in r.failed for r in result.reports)
     assert result.correction("cam1")[0] > 0  # the others were calibrated
+    # calibration.json's warning says which camera it is about (its "cameras" list was empty).
+    assert [w.cameras for w in result.warnings if w.stage == "input" and "has no valid depth" in w.message] == [("cam2",)]
 
 
 def test_a_reference_or_a_rig_without_depth_is_said_so(tmp_path):
