@@ -232,6 +232,8 @@ def test_usage_errors_exit_2_without_a_traceback(rig_files, tmp_path, capsys, ar
         (["refine", "{path}", "-o", "{dir}/out", "--config", "{dir}/latin1.json"], ["latin1.json", "not a text (UTF-8) file"]),
         (["validate", "{path}", "--calibration", "{dir}/cal.json", "-o", "{dir}/afile"], ["afile", "not a directory"]),
         (["synth", "{dir}/afile"], ["afile", "not a directory"]),
+        # A flag's bad value is the flag's error (it named only icp.band.band_height).
+        (["refine", "{path}", "-o", "{dir}/out", "--band-height", "-1"], ["--band-height", "greater than 0", "icp.band.band_height"]),
         (["synth", "{dir}/s", "--format", "mcap", "--dialect", "bogus"], ["--dialect", "bogus"]),
         (["synth", "{dir}/s", "--format", "mcap", "--knock-at", "2"], ["--knock-at", "[0, 1]"]),
     ],
