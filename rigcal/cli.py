@@ -188,13 +188,14 @@ def refine(
         result = run_refine(
             input, stage, cfg, reference=reference, init=init, start_from=start_from, progress=_progress_printer(not quiet),
             config_source=config, read_options=read_options,
+            on_read=None if truth_cal is None else lambda data: truth_cal.poses_of(data.rig.names, "input", "--truth"),
         )
     except InputError as exc:  # a value a flag set is the flag's error, not the config path's ("icp.band.band_height")
         given = [f for f, v in flags.items() if v is not None and exc.field == ".".join(STAGE_FLAGS[f])]
         if given:
             raise InputError(f"{exc.message} (it sets {exc.field})", field="--" + given[0].replace("_", "-")) from None
         raise
-    truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None  # before anything is written
+    truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None
     written = write_outputs(result, output, colmap_model=colmap_model, export_mcap=export_mcap, world_frame=world_frame)
     _print_result(result, written)
     for flag, value in flags.items():

@@ -170,6 +170,7 @@ def refine(
     config_source: Path | None = None,
     read_options: dict[str, Any] | None = None,
     stages: dict[str, type] | None = None,
+    on_read: Callable[[Dataset], None] | None = None,
 ) -> RefineResult:
     """Run every stage up to and including ``stage`` and return the refined rig.
 
@@ -178,6 +179,8 @@ def refine(
     ``end``, ``sync_tolerance_ms``, ``max_frames``; see :func:`rigcal.io.reader_for`).
     ``stages`` adds stage classes by name to the installed ones, for a flow that
     defines its own without packaging them (they may not take an installed name).
+    ``on_read`` is called with the dataset once it is read, before any stage: a caller's own check of the input
+    (the command line's ``--truth`` must have every camera), so that a refusal costs no refinement.
     ``start_from`` (a calibration in the same world) is where the registration starts instead of the initial
     calibration (the file's poses or ``init``), which still sets the pose graph's prior on every camera's yaw
     and horizontal position and what the report counts changes from (the reference keeps its yaw and position
@@ -188,6 +191,8 @@ def refine(
     camera (another world frame).
     """
     dataset, read_seconds = _read(data, read_options or {})
+    if on_read is not None:
+        on_read(dataset)
     if init is not None and not isinstance(init, Calibration):
         init = read_calibration(init)
     if start_from is not None and not isinstance(start_from, Calibration):

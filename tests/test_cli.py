@@ -328,3 +328,20 @@ def test_a_camera_whose_confidence_leaves_no_pixel_is_told_so(tmp_path, capsys):
     code, out, err = run(["refine", tmp_path / "s" / "scene.h5", "--stage", "ground", "-o", tmp_path / "o"], capsys)
     text = " ".join(out.split())
     assert code == 0 and "camera 'cam1' sees no usable floor (every pixel with depth has a confidence above max_confidence 50" in text, text
+
+
+def test_a_truth_without_every_camera_is_refused_before_the_work(rig_files, tmp_path, capsys, monkeypatch):
+    """--truth naming fewer cameras than the input: refused once the input is read, before any stage runs (the
+    whole refinement ran first, and was lost)."""
+    from rigcal_ground import GroundStage
+
+    def no_stage(*args, **kwargs):
+        raise AssertionError("a stage ran")
+
+    monkeypatch.setattr(GroundStage, "run", no_stage)
+    truth = tmp_path / "truth.json"
+    truth.write_text('{"format": "rigcal.calibration", "version": 1, "sensors": {"cam0": {"world_from_sensor": '
+                     '[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}}')
+    code, out, err = run(["refine", rig_files[0], "-q", "-o", tmp_path / "out", "--truth", truth], capsys)
+    assert code == 2 and "truth.json" in err and "--truth" in err and "cam1" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
