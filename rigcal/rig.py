@@ -148,7 +148,7 @@ class Dataset:
 def no_depth_warning(camera: str, where: str) -> str:
     """A reader's note for a camera with no valid depth (lens cap on, unplugged): reported, not fatal, so that
     the other cameras are still calibrated."""
-    return f"camera '{camera}': {where} has no valid depth (all zero, NaN or infinite); it cannot be calibrated and is left as it was"
+    return f"camera '{camera}': {where} has no valid depth (all zero, negative, NaN or infinite); it cannot be calibrated and is left as it was"
 
 
 def check_dataset(dataset: "Dataset") -> None:

@@ -91,6 +91,7 @@ K = np.array([[50.0, 0, 15.5], [0, 51.0, 11.5], [0, 0, 1]])
     [
         # Values HDF5 holds but the reader cannot take: each once ended in a traceback or went through.
         (_set_attr("/", "rigcal_version", "abc"), ["inspect", "{path}"], ["rig.h5", "rigcal_version", "integer"]),
+        (_set_attr("/", "rigcal_version", -3), ["inspect", "{path}"], ["rig.h5", "rigcal_version", "1 or more"]),
         (_set_attr("cameras/cam1", "baseline_m", "abc"), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "number"]),
         (_set_attr("cameras/cam1", "baseline_m", np.nan), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),
         (_set_attr("cameras/cam1", "baseline_m", 0.0), ["inspect", "{path}"], ["camera 'cam1'", "baseline_m", "positive"]),

@@ -175,7 +175,7 @@ def test_a_camera_with_no_valid_depth_is_a_warning_not_the_end(tmp_path):
         f["cameras/cam2/raw_frames/depth_map"][...] = np.nan
     dataset = read_depth_file(path)
     assert not dataset.observations["cam2"].valid.any()
-    assert dataset.warnings == ["camera 'cam2': pooled_depth has no valid depth (all zero, NaN or infinite); it cannot be "
+    assert dataset.warnings == ["camera 'cam2': pooled_depth has no valid depth (all zero, negative, NaN or infinite); it cannot be "
                                 "calibrated and is left as it was"]
     result = rigcal.refine(dataset)
     np.testing.assert_array_equal(result.rig.world_from_camera["cam2"], dataset.rig.world_from_camera["cam2"])

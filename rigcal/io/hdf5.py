@@ -227,6 +227,8 @@ def read_depth_file(path: str | Path, reference: str | None = None) -> Dataset:
         if version is None or not version.is_integer():
             raise InputError(f"attribute rigcal_version must be an integer, got {value!r}", file=path)
         version = int(version)
+        if version < 1:  # versions count from 1: 0 or -3 is no rigcal file's
+            raise InputError(f"attribute rigcal_version must be 1 or more, got {value!r}", file=path)
         if version > VERSION:
             raise InputError(f"rigcal_version {version} is newer than this rigcal understands ({VERSION})", file=path)
         cams = f.get("cameras")
