@@ -83,6 +83,16 @@ def _set(config: dict, stage: str, dotted: str, value, flag: str = "", source: P
     node[leaf] = value
 
 
+def _option(flag: str) -> str:
+    """The command-line spelling of a ``STAGE_FLAGS`` key: ``band_height`` -> ``--band-height``."""
+    return "--" + flag.replace("_", "-")
+
+
+def _say_warning(message: str, stage: str | None = None) -> None:
+    """One warning line; its text (paths, camera names) printed as it is, not read as rich markup."""
+    out.print(f"[yellow]warning[/yellow]{f' ({stage})' if stage else ''}: {_e(message)}")
+
+
 def _progress_printer(enabled: bool):
     def show(message: str) -> None:
         if enabled:
@@ -118,7 +128,7 @@ def _print_result(result, written: dict) -> None:
         )
     out.print(table)
     for w in result.warnings:
-        out.print(f"[yellow]warning[/yellow] ({w.stage}): {_e(w.message)}")
+        _say_warning(w.message, w.stage)
     flagged = {n: f for n, f in result.flags.items() if f}
     if flagged:
         out.print(f"[red]{len(flagged)} camera(s) not fully calibrated: "
@@ -167,7 +177,7 @@ def refine(
     }
     for flag, value in flags.items():
         if value is not None:
-            _set(cfg, *STAGE_FLAGS[flag], value, flag="--" + flag.replace("_", "-"), source=config)
+            _set(cfg, *STAGE_FLAGS[flag], value, flag=_option(flag), source=config)
     truth_cal = read_calibration(truth) if truth else None
     _check_dir_path(output, "--output")
     if export_mcap is not None:
@@ -193,14 +203,14 @@ def refine(
     except InputError as exc:  # a value a flag set is the flag's error, not the config path's ("icp.band.band_height")
         given = [f for f, v in flags.items() if v is not None and exc.field == ".".join(STAGE_FLAGS[f])]
         if given:
-            raise InputError(f"{exc.message} (it sets {exc.field})", field="--" + given[0].replace("_", "-")) from None
+            raise InputError(f"{exc.message} (it sets {exc.field})", field=_option(given[0])) from None
         raise
     truth_rig = _truth_rig(result, truth_cal) if truth_cal is not None else None
     written = write_outputs(result, output, colmap_model=colmap_model, export_mcap=export_mcap, world_frame=world_frame)
     _print_result(result, written)
     for flag, value in flags.items():
         if value is not None and STAGE_FLAGS[flag][0] not in result.stages:
-            out.print(f"[yellow]note[/yellow]: --{flag.replace('_', '-')} applies to the {STAGE_FLAGS[flag][0]} stage, "
+            out.print(f"[yellow]note[/yellow]: {_option(flag)} applies to the {STAGE_FLAGS[flag][0]} stage, "
                       f"which this run (--stage {stage}) does not reach: not used")
     if truth_rig is not None:
         _print_truth_errors(result, truth_rig)
@@ -318,7 +328,7 @@ def validate(
         out.print(f"validation: {_e(str(write_validation(Path(output) / REPLAY_FILES['validation'], result)))}")
         (Path(output) / REPLAY_FILES["plot"]).unlink(missing_ok=True)  # an earlier replay's plot: not of this verdict
     for message in result.warnings:
-        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
+        _say_warning(message)
     if result.holds:
         out.print("[green]the calibration holds[/green]")
     _say_not_checked_along({n: c["unobserved"] for n, c in result.cameras.items() if c["holds"] and c.get("unobserved")})
@@ -365,7 +375,7 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
         table.add_row(_e(name), *cells)
     out.print(table)
     for message in replay.warnings:
-        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
+        _say_warning(message)
     if output is not None:
         for kind, path in write_replay(output, replay).items():
             out.print(f"{kind:>12}: {_e(str(path))}")
@@ -447,12 +457,12 @@ def inspect(
     for message in dataset.warnings:
         if (frames and DECIMATED in message) or message in told:
             continue  # inspect pools a few frames on purpose; the recording's health was told above
-        out.print(f"[yellow]warning[/yellow]: {_e(message)}")
+        _say_warning(message)
     if all(dataset.has_initial_pose.get(n) for n in dataset.rig.names):
         from .upright import initial_pose_warnings
 
         for message in initial_pose_warnings(dataset, dataset.rig.world_from_camera):
-            out.print(f"[yellow]warning[/yellow]: {_e(message)}")
+            _say_warning(message)
 
 
 INSPECT_FRAMES = 5  # depth frames per camera `rigcal inspect` pools from an MCAP recording ...
@@ -483,7 +493,7 @@ def _describe_recording(path: Path, world_frame: str, read_all: bool = False) ->
         table.add_row(*(_e(str(v)) for v in (t["topic"], t["schema"] or "–", t["count"], t["role"] or "–", t["encoding"] or "–", t["frame_id"] or "–")))
     out.print(table)
     for line in info["health"]:
-        out.print(f"[yellow]warning[/yellow]: {_e(line)}")
+        _say_warning(line)
     if not info["usable"]:
         raise InputError("; ".join(info["missing"]) or "no usable depth camera", file=path)
     return info
