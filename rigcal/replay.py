@@ -18,7 +18,7 @@ from .errors import CalibrationError, InputError, NoDepthInWindow, told
 from .evaluate import AXES
 from .io.atomic import write_texts
 from .io.calibration import Calibration
-from .io.mcap import read_mcap, recording_seconds
+from .io.mcap import read_mcap, recording_depth_span, recording_seconds
 from .io.mcap.collect import ChunkCache
 import numpy as np
 
@@ -348,13 +348,17 @@ def replay_validate(
     if window_s is not None and not window_s > 0:
         raise InputError(f"must be a positive number of seconds, got {window_s}", file=path, field="--window-s")
     duration = recording_seconds(path)
-    if window_s is not None and duration / window_s > MAX_WINDOWS:
-        raise InputError(f"{window_s} s makes {duration / window_s:.0f} windows of a {duration:.1f} s recording (at most {MAX_WINDOWS})",
-                         file=path, field="--window-s")
+    # The windows cover the depth frames, not every topic: a /tf_static logged long before them (or a topic
+    # recorded on after them) would make windows with nothing to check and leave all the frames to a few.
+    depth_from, depth_to = recording_depth_span(path) or (0.0, duration)
+    if window_s is not None and (depth_to - depth_from) / window_s > MAX_WINDOWS:
+        raise InputError(f"{window_s} s makes {(depth_to - depth_from) / window_s:.0f} windows of the {depth_to - depth_from:.1f} s "
+                         f"of depth frames (at most {MAX_WINDOWS})", file=path, field="--window-s")
     if windows > MAX_WINDOWS:
         raise InputError(f"at most {MAX_WINDOWS}, got {windows}", file=path, field="--windows")
-    # Small epsilon so the last frame falls inside the last window.
-    spans = time_windows(duration + 1e-6, window_s, windows)
+    # Small margins so the first and last frames fall inside the windows.
+    lo = max(depth_from - 1e-6, 0.0)
+    spans = [(lo + a, lo + b) for a, b in time_windows(depth_to + 1e-6 - lo, window_s, windows)]
     results, warnings, first, errors, snapshots, undos = [], [], {}, [], {}, {}
     last_with_depth = None  # the start of the last window with depth frames of some camera
     cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read

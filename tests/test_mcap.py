@@ -24,13 +24,16 @@ from rigcal.io.mcap import (
     iter_frame_sets,
     knock_pose,
     read_mcap,
+    recording_depth_span,
     rigcal_from_ros,
     ros_from_rigcal,
     write_scene_mcap,
 )
+from rigcal.io.mcap.collect import Pass
 from rigcal.io.mcap.container import Container
 from rigcal.io.mcap.schemas import MSGDEFS
 from rigcal.io.mcap.tf import RIGCAL_FROM_ROS
+from rigcal.io.mcap.window import Window
 from rigcal.io.mcap.writer import LATENCY_NS
 from rigcal.pooling import pool_confidence, pool_median
 from rigcal.synth import SynthConfig, generate
@@ -795,6 +798,25 @@ def test_no_summary_section_is_read_with_a_warning(ros2_file, scene, tmp_path):
     assert ds.warnings == ["has no summary section (no index or statistics): read sequentially"]
     assert_same_rig(ds, scene)
     assert describe_mcap(bare)["summary"] is False
+
+
+def test_the_depth_span_is_that_of_every_depth_frame_from_the_index_or_from_a_sequential_read(scene6, tmp_path):
+    """Where a replay's windows go: from the first to the last depth frame's log time, not the recording's (here a
+    /tf_static 5 s before them), whether the chunks are counted from the index (small chunks: most are not read)
+    or the file, without a summary, is read through."""
+    path = tmp_path / "lead.mcap"
+    meta = write_scene_mcap(scene6, path, tf_lead_s=5.0, chunk_size=20_000)
+    stamps = [s for c in meta["cameras"].values() for s in c["stamps_ns"]]
+    expected = ((min(stamps) + LATENCY_NS - meta["recording_start_ns"]) / 1e9, (max(stamps) + LATENCY_NS - meta["recording_start_ns"]) / 1e9)
+    assert expected[0] == pytest.approx(5.002) and expected[1] > expected[0] + 0.3
+    bare = tmp_path / "bare.mcap"
+    _strip_summary(path, bare)
+    for p in (path, bare):
+        assert recording_depth_span(p) == pytest.approx(expected, abs=1e-9), p.name
+    with Container(path) as box:
+        Pass(box, Window(None, None, "all"), "first").run()
+        assert box.indexed and box.chunks_read < len(box.chunks) / 2  # the index stood in for most of them
+    assert describe_mcap(path)["duration_s"] == pytest.approx(expected[1], abs=1e-9)
 
 
 def test_corrupt_chunk_is_skipped(scene, tmp_path):

@@ -113,6 +113,27 @@ def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     assert meta["knock"]["camera"] == "cam2"
 
 
+def test_replay_windows_cover_the_depth_frames_not_a_tf_static_logged_long_before(scene, tmp_path):
+    """A /tf_static logged 100 s before the first depth frame: the windows spanned the whole recording, so the first
+    held no depth and was skipped, the second pooled the frames before and after the knock together, and the knock
+    of cam2 went unnamed."""
+    from rigcal.io.mcap import recording_depth_span
+
+    rec = tmp_path / "early_tf.mcap"
+    meta = write_scene_mcap(scene, rec, knock_camera="cam2", knock_at=0.5, tf_lead_s=100.0)
+    first, last = recording_depth_span(rec)
+    stamps = [s for c in meta["cameras"].values() for s in c["stamps_ns"]]
+    assert first == pytest.approx(100.002, abs=1e-6) and last == pytest.approx(100.002 + (max(stamps) - min(stamps)) / 1e9, abs=1e-6)
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps(truth_json(scene)))
+    code = main(["validate", str(rec), "--calibration", str(truth), "--windows", "2", "-o", str(tmp_path), "-q"])
+    doc = json.loads((tmp_path / "validation.json").read_text())
+    assert code == 1 and list(doc["moved"]) == ["cam2"], doc["warnings"]
+    w0, w1 = doc["windows"]
+    assert w0["start_s"] == pytest.approx(first, abs=1e-3) and w1["end_s"] == pytest.approx(last, abs=1e-3)
+    assert w0["start_s"] < meta["knock"]["time_s"] < w1["end_s"] and not any("skipped" in w for w in doc["warnings"])
+
+
 def test_replay_of_a_clean_recording_holds(scene, tmp_path):
     rec = tmp_path / "clean.mcap"
     write_scene_mcap(scene, rec)
@@ -619,6 +640,7 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
         return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=sorted(blind), floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
+    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: (0.0, 1.0))
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
     monkeypatch.setattr(replay_mod, "validate", fake_validate)
     replay = replay_mod.replay_validate("rec.mcap", Calibration("cam0", dict(calibration_poses)), windows=len(windows))
@@ -692,6 +714,7 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
         return SimpleNamespace(refined={n: np.eye(4) for n in cameras}, cameras=cameras, unchecked=[], floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
+    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: (0.0, 1.0))
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
     monkeypatch.setattr(replay_mod, "validate", fake_validate)
     calibration = Calibration("cam0", {n: np.eye(4) for n in ("cam0", "cam1", "cam2")})

@@ -205,7 +205,10 @@ class Pass:
             if t is None or not self._looked_at(t):
                 return None
         for channel_id, times in index.items():
-            self.by_channel[channel_id].count += len(times)  # all feed() would have done with them
+            t = self.by_channel[channel_id]
+            t.count += len(times)  # all feed() would have done with them
+            if len(times) and t.role in ("depth", "confidence"):
+                self._span(t, int(times.min()), int(times.max()))
         return Stand()
 
     def _looked_at(self, t: Topic) -> bool:
@@ -220,10 +223,15 @@ class Pass:
         """Count ``n`` messages of ``t`` logged from ``first`` to ``last`` outside the window (depth and confidence)."""
         if t.role not in ("depth", "confidence"):
             return
-        t.first_log = first if t.first_log is None else min(t.first_log, first)
-        t.last_log = last if t.last_log is None else max(t.last_log, last)
+        self._span(t, first, last)
         if t.role == "depth":
             self.all_counts[((t.frame_id or "").lstrip("/"), t.topic)] += n
+
+    @staticmethod
+    def _span(t: Topic, first: int, last: int) -> None:
+        """Widen the log-time span of ``t``'s messages to take in ``first``..``last``."""
+        t.first_log = first if t.first_log is None else min(t.first_log, first)
+        t.last_log = last if t.last_log is None else max(t.last_log, last)
 
     def feed(self, schema: Schema | None, channel: Channel, msg: Message) -> None:
         """Take one message into account."""
@@ -242,6 +250,8 @@ class Pass:
                     self.ros1_images[t.topic] = parsed
                     t.frame_id, t.encoding = parsed
             return
+        if self.pixels == "first" and t.role in ("depth", "confidence"):
+            self._span(t, msg.log_time, msg.log_time)  # every depth frame's log time counts (recording_depth_span)
         if self.pixels == "first" and t.kind != "tf" and t.count - t.bad_messages > 1:
             return  # one message of the topic was read
         if self.pixels == "first" and t.kind == "tf" and t.count > 2000:
@@ -252,8 +262,7 @@ class Pass:
             if self.pixels != "first" and not self.window.contains(msg.log_time):
                 self._outside(t, msg.log_time, msg.log_time, 1)
                 return  # outside the window: counted, not decoded
-            t.first_log = msg.log_time if t.first_log is None else min(t.first_log, msg.log_time)
-            t.last_log = msg.log_time if t.last_log is None else max(t.last_log, msg.log_time)
+            self._span(t, msg.log_time, msg.log_time)
         at = self.box.chunk_reading
         if self.cache is not None and t.kind in CACHED_KINDS and at is not None and at not in self.cache.messages:
             self.recorded[at].append((schema, channel, msg))

@@ -20,6 +20,18 @@ def recording_seconds(path: str | Path) -> float:
         return box.duration_s or 0.0
 
 
+def recording_depth_span(path: str | Path) -> tuple[float, float] | None:
+    """The log times of the recording's first and last depth frame, in seconds from its start (its earliest
+    message of any topic); None if it has none. Read like :func:`describe_mcap`: from the index where it can
+    be trusted, else by one pass over the messages decoding the first of each topic only."""
+    with open_mcap(path) as box:
+        p = Pass(box, Window(None, None, "all"), "first").run()
+        spans = [(t.first_log, t.last_log) for t in p.depth_topics() if t.first_log is not None]
+        if not spans or box.start_ns is None:
+            return None
+        return (min(s[0] for s in spans) - box.start_ns) / 1e9, (max(s[1] for s in spans) - box.start_ns) / 1e9
+
+
 def describe_mcap(path: str | Path, *, world_frame: str = "map", read_all: bool = False) -> dict:
     """What an MCAP file holds and what rigcal can use of it (for ``rigcal inspect``); never raises on content.
 

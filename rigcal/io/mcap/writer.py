@@ -86,13 +86,15 @@ def write_scene_mcap(
     skip_tf: Iterable[str] = (),
     compression: Literal["zstd", "lz4", ""] = "zstd",
     chunk_size: int = 1024 * 1024,
+    tf_lead_s: float = 0.0,
 ) -> dict[str, Any]:
     """Write ``scene`` (a :class:`rigcal.synth.SyntheticScene`) as an MCAP recording; return its metadata.
 
     ``tf_topic`` defaults to ``/tf_static`` (ROS 2) or ``/tf`` (Foxglove); on a
     topic without ``tf_static`` in its name the transforms are repeated at 10 Hz.
     ``skip_camera_info`` / ``skip_tf`` leave out those cameras' CameraInfo or tf
-    (to make broken recordings for tests).
+    (to make broken recordings for tests). ``tf_lead_s`` logs the first transforms that long before the
+    first depth frame (a recorder that sent /tf_static early), so the recording starts there.
     """
     if dialect not in ("ros2", "foxglove"):
         raise ValueError(f"unknown dialect {dialect!r} (ros2 or foxglove)")
@@ -147,7 +149,7 @@ def write_scene_mcap(
         }
 
     events: list[tuple[int, int, str, tuple]] = []  # (log_time, order, kind, args)
-    rec_start = t_first  # the tf message carries the earliest log time: recording start
+    rec_start = t_first - int(round(tf_lead_s * 1e9))  # the tf message carries the earliest log time: recording start
     cams_meta = {}
     for name in names:
         raw = scene.raw_frames[name]
