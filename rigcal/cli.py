@@ -290,7 +290,7 @@ def validate(
     output: Annotated[Optional[Path], typer.Option("-o", "--output", help="directory for validation.json")] = None,
     stage: Annotated[str, typer.Option(help="check up to this stage: ground (floor only) or icp (floor and neighbours)")] = "icp",
     windows: Annotated[int, typer.Option(help="MCAP: replay in this many consecutive time windows, from the first depth frame to the last")] = 4,
-    window_s: Annotated[Optional[float], typer.Option(help="MCAP: or in windows of this many seconds")] = None,
+    window_s: Annotated[Optional[float], typer.Option(help="MCAP: or in as few windows as are at most this many seconds long")] = None,
     world_frame: Annotated[str, typer.Option(help="MCAP: tf world frame")] = "map",
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress messages")] = False,
 ) -> None:

@@ -10,6 +10,7 @@ the last gives by how much.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -18,7 +19,7 @@ from .errors import CalibrationError, InputError, NoDepthInWindow, told
 from .evaluate import AXES
 from .io.atomic import write_texts
 from .io.calibration import Calibration
-from .io.mcap import read_mcap, recording_depth_span, recording_seconds
+from .io.mcap import DepthSpan, read_mcap, recording_depth_span, recording_seconds
 from .io.mcap.collect import ChunkCache
 import numpy as np
 
@@ -314,9 +315,10 @@ def _unobserved(check, name: str) -> frozenset[str]:
 
 
 def time_windows(duration_s: float, window_s: float | None, count: int) -> list[tuple[float, float]]:
-    """Consecutive windows covering the recording: ``count`` of them, or each ``window_s`` long."""
+    """Consecutive windows covering the recording: ``count`` of them, or as few as are at most ``window_s`` long
+    (to 0.01 %: a 0.48 s span asked for in 0.3 s windows was one window, and a knock in it went unnamed)."""
     if window_s:
-        count = max(1, int(duration_s // window_s))
+        count = max(1, math.ceil(duration_s / window_s * (1.0 - 1e-4)))
     step = duration_s / count
     return [(i * step, duration_s if i == count - 1 else (i + 1) * step) for i in range(count)]
 
@@ -350,17 +352,24 @@ def replay_validate(
     duration = recording_seconds(path)
     # The windows cover the depth frames, not every topic: a /tf_static logged long before them (or a topic
     # recorded on after them) would make windows with nothing to check and leave all the frames to a few.
-    depth_from, depth_to = recording_depth_span(path) or (0.0, duration)
-    if window_s is not None and (depth_to - depth_from) / window_s > MAX_WINDOWS:
-        raise InputError(f"{window_s} s makes {(depth_to - depth_from) / window_s:.0f} windows of the {depth_to - depth_from:.1f} s "
-                         f"of depth frames (at most {MAX_WINDOWS})", file=path, field="--window-s")
+    depth = recording_depth_span(path) or DepthSpan(0.0, duration, MAX_WINDOWS)
+    if window_s is not None and (depth.end_s - depth.start_s) / window_s > MAX_WINDOWS:
+        raise InputError(f"{window_s} s makes {(depth.end_s - depth.start_s) / window_s:.0f} windows of the "
+                         f"{depth.end_s - depth.start_s:.1f} s of depth frames (at most {MAX_WINDOWS})", file=path, field="--window-s")
     if windows > MAX_WINDOWS:
         raise InputError(f"at most {MAX_WINDOWS}, got {windows}", file=path, field="--windows")
     # Small margins so the first and last frames fall inside the windows.
-    lo = max(depth_from - 1e-6, 0.0)
-    spans = [(lo + a, lo + b) for a, b in time_windows(depth_to + 1e-6 - lo, window_s, windows)]
-    results, warnings, first, errors, snapshots, undos = [], [], {}, [], {}, {}
-    last_with_depth = None  # the start of the last window with depth frames of some camera
+    lo = max(depth.start_s - 1e-6, 0.0)
+    spans = time_windows(depth.end_s + 1e-6 - lo, window_s, windows)
+    warnings = []
+    if len(spans) > depth.frames:
+        # Shorter windows than a frame apart part one set of frames: a camera a few ms after the others alone in a
+        # window of 2 ms is never checked (the reference is not in that window).
+        warnings.append(f"{len(spans)} windows would hold less than one depth frame of each camera each (a camera has "
+                        f"{depth.frames}): the recording is replayed in {depth.frames}")
+        spans = time_windows(depth.end_s + 1e-6 - lo, None, depth.frames)
+    spans = [(lo + a, lo + b) for a, b in spans]
+    results, first, errors, snapshots, undos = [], {}, [], {}, {}
     cache = ChunkCache()  # the transforms and camera infos of the chunks earlier windows read
     for i, (start, end) in enumerate(spans):
         if progress:
@@ -369,12 +378,9 @@ def replay_validate(
             dataset = read_mcap(path, world_frame=world_frame, start=start, end=end, require_tf=False, cache=cache)
             v = validate(dataset, calibration, tol, stage=stage, snapshot=False)  # judged on its change between windows
         except (InputError, CalibrationError) as exc:  # e.g. no camera has depth in it
-            if not isinstance(exc, NoDepthInWindow):
-                last_with_depth = start
             errors.append(exc)
             warnings.append(f"window {start:.2f}–{end:.2f} s cannot be checked and is skipped: {told(exc)}")
             continue
-        last_with_depth = start
         for w in dataset.warnings + v.warnings:
             if w not in warnings:
                 warnings.append(w)
@@ -399,8 +405,8 @@ def replay_validate(
                     why or f"changed by {entry['change_rotation_deg']:.2f}° / {entry['change_translation_mm']:.1f} mm since {first[name].start_s:.1f} s"
                 ]
         results.append({"start_s": round(start, 3), "end_s": round(end, 3), "cameras": v.cameras, "pairs": v.pairs})
-    if not results:
-        raise errors[0]
+    if not results:  # the most telling reason: a window with frames that could not be checked says more than one without
+        raise next((e for e in errors if not isinstance(e, NoDepthInWindow)), errors[0])
     # The recording's cameras (a calibration may hold more), in the calibration's order.
     seen = {n for w in results for n in w["cameras"]}
     names = [n for n in calibration.world_from_sensor if n in seen]
@@ -439,8 +445,9 @@ def replay_validate(
     # whole recording; one it did not check (the window skipped, or the camera not in it, or unchecked there) may
     # have moved after the last window that did, unseen. It held up to there, and is unchecked after: the reference
     # unplugged at 0.3 s of 0.6 s hid a 1° knock of cam1 at 0.3 s, and the replay said the calibration holds.
-    # Windows after the last depth frame (other topics running on) hold nothing to check.
-    final = results[-1] if last_with_depth is not None and results[-1]["start_s"] == round(last_with_depth, 3) else None
+    # The windows end at the last depth frame the file lists (or a damaged chunk after it), so a last window
+    # without depth lost its frames: damaged chunks at the end hid a knock there, and the replay said "holds".
+    final = results[-1] if results[-1]["start_s"] == round(spans[-1][0], 3) else None
     not_checked_after = {}
     for name in (n for n in names if n in first and n not in moved and n not in unchecked):
         if final is None or not _checked_in(final, name):
@@ -492,9 +499,11 @@ def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
 
     limit_mm = replay.tolerances.translation_mm
     names = list(dict.fromkeys(n for w in replay.windows for n in w["cameras"]))
-    t_max = max((w["end_s"] for w in replay.windows), default=1.0) or 1.0
+    t_min = min((w["start_s"] for w in replay.windows), default=0.0)  # the first depth frame: a /tf_static may be long before
+    t_max = max((w["end_s"] for w in replay.windows), default=1.0)
+    t_max = t_max if t_max > t_min else t_min + 1.0
     y_max = max([10.0, 1.2 * limit_mm] + [c["correction_translation_mm"] for w in replay.windows for c in w["cameras"].values()])
-    x = lambda t: 50 + (width - 130) * t / t_max  # noqa: E731
+    x = lambda t: 50 + (width - 130) * (t - t_min) / (t_max - t_min)  # noqa: E731
     y = lambda v: height - 30 - (height - 50) * v / y_max  # noqa: E731
     parts = [f"<svg xmlns='http://www.w3.org/2000/svg' width='{width}' height='{height}' font-family='sans-serif' font-size='11'>",
              f"<line x1='50' y1='{y(0)}' x2='{width - 80}' y2='{y(0)}' stroke='#999'/>",
@@ -502,7 +511,7 @@ def replay_svg(replay: Replay, width: int = 640, height: int = 260) -> str:
              f"<text x='52' y='{y(limit_mm) - 3:.1f}' fill='#b42318'>correction limit {limit_mm:g} mm</text>",
              f"<text x='5' y='{y(y_max) + 4}'>{y_max:.0f} mm</text><text x='5' y='{y(0) + 4}'>0</text>",
              f"<text x='5' y='14'>correction (mm) per window</text>",
-             f"<text x='{width / 2 - 60}' y='{height - 8}'>time (s), 0 → {t_max:.2f}</text>"]
+             f"<text x='{width / 2 - 60}' y='{height - 8}'>time (s), {t_min:.2f} → {t_max:.2f}</text>"]
     for i, name in enumerate(names):
         colour = PALETTE[i % len(PALETTE)]
         seen = [w for w in replay.windows if name in w["cameras"]]

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import struct
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -45,6 +48,33 @@ def filter_mcap(source, target, keep) -> None:
                 channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, schemas[schema.id])
             writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
         writer.finish()
+
+
+def strip_summary(src, dst) -> None:
+    """Copy an MCAP up to its DataEnd record and close it with a footer that has no summary."""
+    data = Path(src).read_bytes()
+    pos = 8
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, pos)
+        pos += 9 + length
+        if opcode == 0x0F:  # DataEnd
+            break
+    footer = struct.pack("<BQQQI", 0x02, 20, 0, 0, 0)
+    Path(dst).write_bytes(data[:pos] + footer + data[:8])
+
+
+def damage_chunks(src, dst, from_s: float) -> int:
+    """Copy an MCAP with 16 bytes zeroed in the middle of every chunk logged from ``from_s`` (seconds from its
+    start) on; the number of chunks damaged."""
+    from rigcal.io.mcap.container import Container
+
+    data = bytearray(Path(src).read_bytes())
+    with Container(Path(src)) as box:
+        late = [r for r in box.chunks if (r.log_start - box.start_ns) / 1e9 >= from_s]
+    for r in late:
+        data[r.offset + r.length // 2 : r.offset + r.length // 2 + 16] = bytes(16)
+    Path(dst).write_bytes(bytes(data))
+    return len(late)
 
 
 def message_span(path) -> tuple[int, int]:

@@ -38,6 +38,8 @@ from rigcal.io.mcap.writer import LATENCY_NS
 from rigcal.pooling import pool_confidence, pool_median
 from rigcal.synth import SynthConfig, generate
 
+from conftest import strip_summary
+
 REALDATA = Path(__file__).parents[1].parent / "shared" / "realdata" / "mcap"
 OUSTER = REALDATA / "pointcloudset_ouster_os1" / "ouster_os1_ros1.mcap"
 CDR_TEST = REALDATA / "rosbag2_cdr_test" / "cdr_test_0.mcap"
@@ -777,23 +779,10 @@ def test_a_tf_lost_in_a_damaged_chunk_is_told_as_such(scene, tmp_path):
     assert "damaged chunk(s) of the file were skipped" in str(err.value), str(err.value)
 
 
-def _strip_summary(src: Path, dst: Path) -> None:
-    """Copy an MCAP up to its DataEnd record and close it with a footer that has no summary."""
-    data = src.read_bytes()
-    pos = 8
-    while True:
-        opcode, length = struct.unpack_from("<BQ", data, pos)
-        pos += 9 + length
-        if opcode == 0x0F:  # DataEnd
-            break
-    footer = struct.pack("<BQQQI", 0x02, 20, 0, 0, 0)
-    dst.write_bytes(data[:pos] + footer + data[:8])
-
-
 def test_no_summary_section_is_read_with_a_warning(ros2_file, scene, tmp_path):
     path, _ = ros2_file
     bare = tmp_path / "bare.mcap"
-    _strip_summary(path, bare)
+    strip_summary(path, bare)
     ds = read_mcap(bare)
     assert ds.warnings == ["has no summary section (no index or statistics): read sequentially"]
     assert_same_rig(ds, scene)
@@ -810,9 +799,10 @@ def test_the_depth_span_is_that_of_every_depth_frame_from_the_index_or_from_a_se
     expected = ((min(stamps) + LATENCY_NS - meta["recording_start_ns"]) / 1e9, (max(stamps) + LATENCY_NS - meta["recording_start_ns"]) / 1e9)
     assert expected[0] == pytest.approx(5.002) and expected[1] > expected[0] + 0.3
     bare = tmp_path / "bare.mcap"
-    _strip_summary(path, bare)
+    strip_summary(path, bare)
     for p in (path, bare):
-        assert recording_depth_span(p) == pytest.approx(expected, abs=1e-9), p.name
+        span = recording_depth_span(p)
+        assert span[:2] == pytest.approx(expected, abs=1e-9) and span.frames == 6, p.name
     with Container(path) as box:
         Pass(box, Window(None, None, "all"), "first").run()
         assert box.indexed and box.chunks_read < len(box.chunks) / 2  # the index stood in for most of them

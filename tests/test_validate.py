@@ -10,7 +10,7 @@ from rigcal.cli import main
 from rigcal.io.mcap import knock_pose, write_scene_mcap
 from rigcal.synth import SynthConfig, generate, truth_json, write_scene
 
-from conftest import filter_mcap, message_span
+from conftest import damage_chunks, filter_mcap, message_span, strip_summary
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +121,8 @@ def test_replay_windows_cover_the_depth_frames_not_a_tf_static_logged_long_befor
 
     rec = tmp_path / "early_tf.mcap"
     meta = write_scene_mcap(scene, rec, knock_camera="cam2", knock_at=0.5, tf_lead_s=100.0)
-    first, last = recording_depth_span(rec)
+    first, last, frames = recording_depth_span(rec)
+    assert frames == 6
     stamps = [s for c in meta["cameras"].values() for s in c["stamps_ns"]]
     assert first == pytest.approx(100.002, abs=1e-6) and last == pytest.approx(100.002 + (max(stamps) - min(stamps)) / 1e9, abs=1e-6)
     truth = tmp_path / "truth.json"
@@ -132,6 +133,53 @@ def test_replay_windows_cover_the_depth_frames_not_a_tf_static_logged_long_befor
     w0, w1 = doc["windows"]
     assert w0["start_s"] == pytest.approx(first, abs=1e-3) and w1["end_s"] == pytest.approx(last, abs=1e-3)
     assert w0["start_s"] < meta["knock"]["time_s"] < w1["end_s"] and not any("skipped" in w for w in doc["warnings"])
+    # The plot's time axis spans the windows, not the 100 s before them (they were squeezed into 1.5 px).
+    svg = (tmp_path / "validation.svg").read_text()
+    xs = [float(p.split(",")[0]) for line in svg.split("<polyline points='")[1:] for p in line.split("'")[0].split()]
+    assert max(xs) - min(xs) > 200 and f"time (s), {w0['start_s']:.2f} →" in svg
+
+
+@pytest.fixture(scope="module")
+def late_knock(tmp_path_factory):
+    """A 640×360 recording of 8 frames, cam2 knocked at 0.8 of it, and its calibration."""
+    out = tmp_path_factory.mktemp("late")
+    small = generate(SynthConfig(scene="furnished", width=640, height=360, frames=8, seed=2))
+    meta = write_scene_mcap(small, out / "late.mcap", knock_camera="cam2", knock_at=0.8)
+    (out / "truth.json").write_text(json.dumps(truth_json(small)))
+    return out / "late.mcap", out / "truth.json", meta
+
+
+def test_a_replay_whose_last_chunks_are_damaged_does_not_hold(late_knock, tmp_path, capsys):
+    """The chunks holding the knocked frames damaged: the last window had no depth left and was skipped, and the
+    replay said "holds", exit 0, with or without the file's index (without it, the damaged frames were not even
+    in the depth span). Frames were lost there: the cameras are unchecked after the last window that checked them."""
+    rec, truth, meta = late_knock
+    bad, bare = tmp_path / "bad.mcap", tmp_path / "bare.mcap"
+    assert damage_chunks(rec, bad, meta["knock"]["time_s"] - 0.01) >= 4
+    strip_summary(bad, bare)
+    for path in (bad, bare):
+        code = main(["validate", str(path), "--calibration", str(truth), "--windows", "4", "-o", str(tmp_path / path.stem), "-q"])
+        doc = json.loads((tmp_path / path.stem / "validation.json").read_text())
+        assert code == 1 and doc["verdict"] == "unchecked" and set(doc["not_checked_after"]) == {"cam0", "cam1", "cam2", "cam3"}, path
+        assert max(doc["not_checked_after"].values()) < meta["knock"]["time_s"] + 0.01
+    assert "could not be checked" in " ".join(capsys.readouterr().out.split())
+
+
+def test_replay_windows_are_at_most_as_long_as_asked_and_hold_a_frame_of_each_camera(late_knock, tmp_path):
+    """--window-s 0.3 over 0.48 s of depth made one window (the count was rounded down), and the knock in it went
+    unnamed; and windows shorter than the frames are apart parted one set of frames (a camera a few ms after the
+    others alone in a window, never checked)."""
+    from rigcal.io.calibration import read_calibration
+    from rigcal.replay import replay_validate, time_windows
+
+    assert len(time_windows(0.476, 0.3, 4)) == 2 and len(time_windows(1.0, 0.5, 4)) == 2 and len(time_windows(1.00001, 0.5, 4)) == 2
+    rec, truth, _ = late_knock
+    cal = read_calibration(truth)
+    replay = replay_validate(rec, cal, window_s=0.3)
+    assert len(replay.windows) == 2 and max(w["end_s"] - w["start_s"] for w in replay.windows) <= 0.3
+    many = replay_validate(rec, cal, windows=20)
+    assert len(many.windows) == 8 and any("the recording is replayed in 8" in w for w in many.warnings)
+    assert all(len(w["cameras"]) == 4 for w in many.windows)
 
 
 def test_replay_of_a_clean_recording_holds(scene, tmp_path):
@@ -624,7 +672,7 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
             from rigcal.errors import InputError
 
             raise InputError("reference camera 'cam0' is not in the data", file="rec.mcap")
-        if window == "empty":  # no depth frames at all: other topics ran on after the last one
+        if window == "empty":  # no depth frames at all (lost in damaged chunks)
             from rigcal.errors import NoDepthInWindow
 
             raise NoDepthInWindow("no depth frames in the time window", file="rec.mcap")
@@ -640,7 +688,7 @@ def _replayed(monkeypatch, calibration_poses: dict[str, np.ndarray], windows: li
         return SimpleNamespace(refined=dict(refined), cameras=cameras, unchecked=sorted(blind), floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
-    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: (0.0, 1.0))
+    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: replay_mod.DepthSpan(0.0, 1.0, 100))
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
     monkeypatch.setattr(replay_mod, "validate", fake_validate)
     replay = replay_mod.replay_validate("rec.mcap", Calibration("cam0", dict(calibration_poses)), windows=len(windows))
@@ -714,7 +762,7 @@ def test_a_replay_says_which_axes_no_window_could_check(monkeypatch, tmp_path, c
         return SimpleNamespace(refined={n: np.eye(4) for n in cameras}, cameras=cameras, unchecked=[], floor_only=[], warnings=[], pairs=[])
 
     monkeypatch.setattr(replay_mod, "recording_seconds", lambda path: 1.0)
-    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: (0.0, 1.0))
+    monkeypatch.setattr(replay_mod, "recording_depth_span", lambda path: replay_mod.DepthSpan(0.0, 1.0, 100))
     monkeypatch.setattr(replay_mod, "read_mcap", lambda *a, **k: SimpleNamespace(warnings=[]))
     monkeypatch.setattr(replay_mod, "validate", fake_validate)
     calibration = Calibration("cam0", {n: np.eye(4) for n in ("cam0", "cam1", "cam2")})
@@ -840,7 +888,11 @@ def test_a_replay_whose_last_windows_cannot_be_checked_does_not_hold(monkeypatch
     assert replay.to_json()["not_checked_after"] == {"cam0": 0.5, "cam1": 0.5, "cam2": 0.5}
     # A skipped window in the middle hides nothing: a move shows in every window after it.
     assert _replayed(monkeypatch, before, [before, None, before, before], full=True).holds
-    # Nor do windows after the last depth frame (a /tf_static 0.3 s after it): nothing was recorded there. One
-    # that cannot be checked for another reason before them still counts.
-    assert _replayed(monkeypatch, before, [before, before, "empty", "empty"], full=True).holds
-    assert not _replayed(monkeypatch, before, [before, None, "empty", "empty"], full=True).holds
+    # Nor does one without depth: the windows end at the last depth frame the file lists, so its frames were lost
+    # (damaged chunks at the end hid a knock there, and the replay said "holds").
+    assert not _replayed(monkeypatch, before, [before, before, "empty", "empty"], full=True).holds
+    # With no window checked, the error said is the most telling: not "no depth frames" when a window had some.
+    from rigcal.errors import InputError
+
+    with pytest.raises(InputError, match="reference camera 'cam0' is not in the data"):
+        _replayed(monkeypatch, before, ["empty", None], full=True)

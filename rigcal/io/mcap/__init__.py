@@ -8,7 +8,7 @@ Reading::
                     complete_only=True) -> Iterator[FrameSet]       # (time_ns, {camera: depth})
     describe_mcap(path, *, world_frame="map") -> dict                # for ``rigcal inspect``
     recording_seconds(path) -> float                                 # its duration, without reading the messages
-    recording_depth_span(path) -> (first, last) s | None             # when its depth frames were logged
+    recording_depth_span(path) -> DepthSpan | None                   # when its depth frames were logged, how many
     is_mcap(path) -> bool                                            # which reader options apply
 
 Writing: :func:`write_scene_mcap` (a synthetic scene as a ZED-like ROS 2 or
@@ -27,7 +27,7 @@ pass over the recording) -> ``cameras``, ``tf``, ``checks``, ``window`` ->
 
 from .cameras import camera_name, optical_frame
 from .container import is_mcap
-from .describe import describe_mcap, recording_depth_span, recording_seconds
+from .describe import DepthSpan, describe_mcap, recording_depth_span, recording_seconds
 from .export import export_mcap
 from .framesets import FrameSet, iter_frame_sets
 from .knock import knock_pose, reproject_depth
@@ -39,6 +39,7 @@ __all__ = [
     "read_mcap",
     "iter_frame_sets",
     "describe_mcap",
+    "DepthSpan",
     "recording_depth_span",
     "recording_seconds",
     "is_mcap",

@@ -81,6 +81,7 @@ class Container:
         self.chunks_total = len(self.chunks)
         self.chunks_read = 0
         self.chunks_bad = 0
+        self.bad_spans: set[tuple[int, int]] = set()  # log-time spans of the damaged chunks (where their headers say)
         self.chunks_skipped = 0  # left unread by a caller's ``skip`` (see :meth:`messages`)
         self.chunk_reading: int | None = None  # offset of the chunk whose messages are being yielded
         self.chunks_whole: set[int] = set()  # offsets of the chunks read to their end without damage
@@ -338,6 +339,8 @@ class Container:
     def _bad_chunk(self, rec: Record, exc: Exception) -> None:
         self.chunks_bad += 1
         span = ""
+        if rec.log_start is not None:
+            self.bad_spans.add((rec.log_start, rec.log_end))
         if rec.log_start is not None and self.start_ns is not None:
             span = f" (messages {seconds_text(rec.log_start - self.start_ns)}–{seconds_text(rec.log_end - self.start_ns)})"
         reason = "fails its CRC check" if isinstance(exc, CrcError) else f"cannot be read ({exc.__class__.__name__}: {exc})"

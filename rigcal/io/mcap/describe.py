@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from pathlib import Path
+from typing import NamedTuple
 
 from .cameras import camera_names
 from .checks import DEPTH_TYPES, is_ros1, ros1_error
@@ -20,16 +21,25 @@ def recording_seconds(path: str | Path) -> float:
         return box.duration_s or 0.0
 
 
-def recording_depth_span(path: str | Path) -> tuple[float, float] | None:
-    """The log times of the recording's first and last depth frame, in seconds from its start (its earliest
-    message of any topic); None if it has none. Read like :func:`describe_mcap`: from the index where it can
-    be trusted, else by one pass over the messages decoding the first of each topic only."""
+class DepthSpan(NamedTuple):
+    """When a recording's depth frames were logged, in seconds from its start (its earliest message of any topic)."""
+
+    start_s: float  # the first depth frame
+    end_s: float  # the last, or the end of a damaged chunk after it (frames may have been lost there)
+    frames: int  # the fewest depth frames of any depth topic
+
+
+def recording_depth_span(path: str | Path) -> DepthSpan | None:
+    """The log-time span of the recording's depth frames (None: it has none). Read like :func:`describe_mcap`:
+    from the index where it can be trusted, else by one pass over the messages decoding the first of each topic."""
     with open_mcap(path) as box:
         p = Pass(box, Window(None, None, "all"), "first").run()
-        spans = [(t.first_log, t.last_log) for t in p.depth_topics() if t.first_log is not None]
-        if not spans or box.start_ns is None:
+        depth = [t for t in p.depth_topics() if t.first_log is not None]
+        if not depth or box.start_ns is None:
             return None
-        return (min(s[0] for s in spans) - box.start_ns) / 1e9, (max(s[1] for s in spans) - box.start_ns) / 1e9
+        end = max([t.last_log for t in depth] + [e for _, e in box.bad_spans])
+        return DepthSpan((min(t.first_log for t in depth) - box.start_ns) / 1e9, (end - box.start_ns) / 1e9,
+                         min(t.count - t.bad_messages for t in depth))
 
 
 def describe_mcap(path: str | Path, *, world_frame: str = "map", read_all: bool = False) -> dict:
