@@ -22,7 +22,7 @@ from rigcal_icp.edge import PairInputs, register_pair
 from rigcal_icp.fine import Level, noise_variance, plane_covariances, plane_to_plane, point_to_plane
 from rigcal_icp.information import analyse, edge_information, hessian, plane_jacobians
 from rigcal_icp.overlap import Pair, overlap_pairs
-from rigcal_icp.posegraph import Edge, _Problem, _solve, connected_to, innovation_without, solve
+from rigcal_icp.posegraph import Edge, Priors, _Problem, _solve, connected_to, innovation_without, levelling_without, solve
 
 
 def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -155,6 +155,63 @@ def test_graph_pitch_roll_prior_weight():
     tilt_held = poses.tilt_deg(held.poses[c2], truth[c2])
     assert abs(tilt_free - 0.2) < 1e-3
     assert 0.01 < tilt_held < 0.8 * tilt_free  # a soft prior: it resists, it does not forbid
+
+
+STAGE_PRIORS = Priors({}, (np.radians(3.0), 0.10))  # every camera levelled, the initial calibration good to 3° / 10 cm
+
+
+def _levelled_graph(seed: int, n: int, tilted: dict[str, float]):
+    """Exact edges between all pairs, and levellings (the priors' ``initial``) true but for ``tilted`` cameras,
+    turned by so many degrees about world x; yaw and XZ a little off, as after the ground stage."""
+    names, truth, _, edges = _graph(seed=seed, n=n)
+    rng = np.random.default_rng(seed)
+    initial = {}
+    for name in names:
+        off = poses.make_pose(poses.so3_exp([0.0, np.radians(rng.uniform(-1, 1)), 0.0]), [rng.uniform(-0.03, 0.03), 0.0, rng.uniform(-0.03, 0.03)])
+        pose = off @ truth[name]
+        pose[:3, :3] = poses.so3_exp([np.radians(tilted.get(name, 0.0)), 0.0, 0.0]) @ pose[:3, :3]
+        initial[name] = pose
+    return names, truth, initial, edges
+
+
+@pytest.mark.parametrize("bad", ["c2", "c0"])
+def test_graph_levels_a_camera_by_its_edges_when_its_levelling_disagrees_with_them(bad):
+    """A camera levelled 1° off (on a ramp, say) while its edges to the others are right: the prior held it and
+    the robust kernel pushed its edges away instead (noise-free 640×360: 0.94° / 35 mm off, and an edge between two
+    good cameras rejected). Its levelling is taken out and the edges level it; the reference's too, whose yaw and
+    horizontal position are then what it holds."""
+    names, truth, initial, edges = _levelled_graph(7, 4, {bad: 1.0})
+    priors = STAGE_PRIORS
+    result = solve(initial, "c0", edges, GraphConfig(), priors)
+    assert list(result.unlevelled) == [bad] and result.unlevelled[bad] > 5 and result.rejected == [] and not result.disputed
+    relative = [poses.invert(result.poses["c0"]) @ result.poses[n] for n in names]
+    exact = [poses.invert(truth["c0"]) @ truth[n] for n in names]
+    assert max(_rotation_deg(a, b) for a, b in zip(relative, exact)) < 1e-3
+    assert max(poses.tilt_deg(result.poses[n], truth[n]) for n in names) < 1e-3  # gravity from the three others
+    # Two agreeing levellings out of three are enough; one of two is not: which one is wrong?
+    names3, _, initial3, edges3 = _levelled_graph(7, 3, {"c2": 1.0})
+    assert list(solve(initial3, "c0", edges3, GraphConfig(), priors).unlevelled) == ["c2"]
+    pair = [e for e in edges3 if {e.source, e.target} == {"c0", "c2"}]
+    two = solve({n: initial3[n] for n in ("c0", "c2")}, "c0", pair, GraphConfig(), priors)
+    assert not two.unlevelled and list(two.disputed) == ["c2"]
+    # Levellings that agree with the edges are all kept.
+    _, _, good, edges4 = _levelled_graph(7, 4, {})
+    kept = solve(good, "c0", edges4, GraphConfig(), priors)
+    assert not kept.unlevelled and not kept.disputed and max(kept.innovation[k] for k in range(len(edges4))) < 1
+
+
+@pytest.mark.parametrize("bad", ["c1", "c0"])
+def test_graph_levelling_innovations_match_solving_again_without_the_levelling(bad):
+    """The consistency test ranks levellings by one linearisation, as it does edges: the same scores as solving
+    the graph again without each camera's levelling, to within 2 %."""
+    names, _, initial, edges = _levelled_graph(8, 5, {bad: 0.6})
+    config = GraphConfig(robust="none")
+    base = _solve(initial, "c0", edges, config, STAGE_PRIORS)
+    fast = _Problem(initial, "c0", edges, config, STAGE_PRIORS).levelling_out(base.poses)
+    slow = {n: levelling_without(n, edges, initial, "c0", config, STAGE_PRIORS, base.poses) for n in names}
+    assert set(fast) == set(names) and max(fast, key=fast.get) == bad and fast[bad] > 1
+    for n in names:
+        assert fast[n] == pytest.approx(slow[n], rel=0.02, abs=1e-3), n
 
 
 def test_graph_unobserved_direction_and_unconnected_camera_stay():
@@ -1153,6 +1210,25 @@ def test_stage_is_deterministic(noise_free_small, method):
         IcpStage().run(ctx, IcpConfig.model_validate({"fine": {"method": method}}))
         runs.append(ctx.rig.world_from_camera)
     assert all(np.array_equal(runs[0][n], runs[1][n]) for n in runs[0])
+
+
+@pytest.mark.parametrize("name", ["cam2", "cam0"])
+def test_stage_levels_a_camera_whose_levelling_its_edges_disagree_with_by_them(noise_free_small, name):
+    """A camera the ground stage levelled 1° off: it ended 0.94° / 35 mm off with the reference fixed (the levelling
+    prior held it, and an edge between two good cameras was rejected instead), 1° / 87 mm for the others when it was
+    the reference. Now it is levelled by its edges, warned about by name, and the rig is as good as without it."""
+    scene, levelled = noise_free_small
+    ctx = levelled()
+    pose = ctx.rig.world_from_camera[name].copy()
+    pose[:3, :3] = poses.so3_exp([np.radians(1.0), 0.0, 0.0]) @ pose[:3, :3]
+    ctx.set_pose(name, pose)
+    report = IcpStage().run(ctx, IcpConfig())
+    worst = _worst(ctx, scene)
+    assert worst.rotation_deg < 0.06 and worst.translation_mm < 4.0 and worst.gravity_deg < 0.01
+    said = [w.message for w in ctx.warnings if "its levelling disagrees" in w.message]
+    assert len(said) == 1 and f"camera '{name}'" in said[0] and "1.00° and" in said[0], said
+    assert report.cameras[name]["levelling_rejected"]["tilt_deg"] == pytest.approx(1.0, abs=0.02)
+    assert not any("rejected: inconsistent" in w.message for w in ctx.warnings)
 
 
 def test_stage_without_the_ground_cache_unprojects_itself(noise_free_small):

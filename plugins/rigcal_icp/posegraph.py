@@ -128,6 +128,10 @@ class GraphResult:
     rejected: list[int] = field(default_factory=list)  # edges the consistency test removed (indices into ``edges``)
     innovation: list[float] = field(default_factory=list)  # per edge: χ² against the rest of the graph / its 99.9 % quantile
     tied: dict = field(default_factory=dict, repr=False)  # per solved node: ``covariance`` without the initial calibration's prior
+    # Cameras whose levelling the consistency test took out (levelled by their edges instead), with its innovation
+    # (χ² over the 99.9 % quantile); and one inconsistent that too few others were left to judge (kept).
+    unlevelled: dict[str, float] = field(default_factory=dict)
+    disputed: dict[str, float] = field(default_factory=dict)
 
 
 def connected_to(reference: str, names: list[str], edges: list[Edge]) -> set[str]:
@@ -334,6 +338,38 @@ class _Problem:
             out.append((self.initial_info, _yaw_xz(pose, self.held.get(name, start)), _AXES[YAW_XZ]))
         elif name == self.reference:
             out.append((ANCHOR_INFO, _yaw_xz(pose, start), _AXES[YAW_XZ]))
+        return out
+
+    def levelled(self) -> list[str]:
+        """The free cameras whose levelling the graph holds (the reference's too, when 'fixed')."""
+        if not self.prior_info > 0:
+            return []
+        fixed = self.config.reference == "fixed"
+        return [n for n in self.free if (n == self.reference and fixed) or self.prior_scale.get(n, 1.0) > 0]
+
+    def levelling_terms(self, name: str, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The camera's levelling in the normal equations: (information per row, residual [rx, rz, ty], Jacobian 3×6)."""
+        (t_info, tilt, tilt_jac), (h_info, height, height_jac) = self._priors(name, pose)[:2]
+        return np.array([t_info, t_info, h_info], dtype=float), np.r_[tilt, height], np.vstack([tilt_jac, height_jac])
+
+    def levelling_out(self, state: dict[str, np.ndarray]) -> dict[str, float]:
+        """Each levelled camera's levelling (its pitch, roll and height prior) against what the rest of the graph
+        predicts, from one linearisation at ``state``, as :meth:`leave_one_out` does for the edges: the innovation
+        (:func:`innovation_ratio`) of the levelling, with the prior's own accuracy, against the rest's solution. The
+        reference, when 'fixed', is scored as if its levelling were a prior like the others'."""
+        a, g, _ = self.system(state, [1.0] * len(self.used))
+        nominal = np.array([self.prior_info, self.prior_info, self.height_info])
+        out = {}
+        for name in self.levelled():
+            c = self.col[name]
+            info, r, jac = self.levelling_terms(name, state[name])
+            a_rest, g_rest = a.copy(), g.copy()
+            g_rest[c : c + 6] -= jac.T @ (info * r)
+            a_rest[c : c + 6, c : c + 6] -= jac.T @ (info[:, None] * jac)
+            dx = self.step(a_rest, g_rest)
+            cov = np.linalg.inv(a_rest)[c : c + 6, c : c + 6]
+            scale = 1.0 if name == self.reference else self.prior_scale.get(name, 1.0)
+            out[name] = innovation_ratio(np.diag(nominal * scale), r + jac @ dx[c : c + 6], jac @ cov @ jac.T)
         return out
 
     def step(self, a: np.ndarray, g: np.ndarray, lam: float = 0.0) -> np.ndarray:
@@ -588,6 +624,43 @@ def innovation_without(
     return innovation_ratio(edge.information, r, spread)
 
 
+def levelling_without(name: str, edges: list[Edge], initial: dict[str, np.ndarray], reference: str, config: GraphConfig,
+                      priors: Priors, start: dict[str, np.ndarray]) -> float:
+    """The camera's levelling against the graph solved from ``start`` without it (the reference's: with only its
+    yaw and horizontal position held), as :meth:`_Problem.levelling_out` scores it by linearisation."""
+    problem = _Problem(initial, reference, edges, config, priors)
+    without = replace(priors, levelling_scale={**priors.levelling_scale, name: 0.0})
+    rest = _solve(initial, reference, edges, config.model_copy(update={"reference": "gauge"}) if name == reference else config,
+                  without, start)
+    if name not in rest.solved:
+        return float("nan")
+    _, r, jac = problem.levelling_terms(name, rest.poses[name])
+    nominal = np.array([problem.prior_info, problem.prior_info, problem.height_info])
+    scale = 1.0 if name == reference else priors.levelling_scale.get(name, 1.0)
+    return innovation_ratio(np.diag(nominal * scale), r, jac @ rest.covariance[name] @ jac.T)
+
+
+def _worst_edge(edges: list[Edge], active: list[int], scores: list[float], problem: _Problem, base: GraphResult,
+                solve_without) -> int | None:
+    """The most inconsistent of the ``active`` edges (scores updated in place), or None if none is."""
+    for m, score in zip(problem.used_index, problem.leave_one_out(base.poses)):
+        scores[active[m]] = score
+    flagged = sorted((k for k in active if scores[k] > 1.0), key=lambda k: -scores[k])
+    if not flagged:
+        return None
+    # The linearisation ranks the edges; the worst and its near-ties (real rooms
+    # have them) are decided by solving the graph again without each of them,
+    # all flagged edges when none of those is inconsistent after all.
+    near = [k for k in flagged if scores[k] >= NEAR_TIE * scores[flagged[0]]]
+    for group in (near, flagged[len(near) :]):
+        for k in group:
+            scores[k] = solve_without(k)
+        if any(scores[k] > 1.0 for k in group):
+            break
+    worst = max(flagged, key=lambda k: scores[k])
+    return worst if scores[worst] > 1.0 else None
+
+
 def solve(
     initial: dict[str, np.ndarray],
     reference: str,
@@ -600,38 +673,53 @@ def solve(
 
     With ``config.consistency_test`` every edge that closes a loop is checked
     against the poses the other edges predict (an innovation test at 99.9 %,
-    :meth:`_Problem.leave_one_out`); the most inconsistent one is removed and
-    the test repeated, so a bad edge is cut out before it is averaged in. Then one robust (IRLS) solve.
+    :meth:`_Problem.leave_one_out`), and so is every camera's levelling
+    (:meth:`_Problem.levelling_out`); the most inconsistent of them is removed and
+    the test repeated, so a bad edge is cut out before it is averaged in, and a
+    camera levelled on a surface that is not level with the others' floor (a ramp,
+    a rug) is levelled by its edges instead of pulling them; the reference too,
+    whose yaw and horizontal position are then all it holds (as 'gauge'). A
+    levelling is taken out only while more than half of the rig's levellings stay:
+    one that could not be (two cameras: which is wrong?) is reported
+    (``GraphResult.disputed``) and kept. Then one robust (IRLS) solve.
     ``priors`` (:class:`Priors`) scale the pitch/roll prior per camera and
     give the initial calibration's accuracy. The priors refer to ``initial``; the iterations start from ``start`` (default
     ``initial``), e.g. the previous round's solution.
     """
     edges = [e if e.anchor is not None else replace(e, anchor=initial[e.target]) for e in edges]
+    priors = priors or Priors()
     active = list(range(len(edges)))
     rejected: list[int] = []
     scores = [float("nan")] * len(edges)
+    unlevelled: dict[str, float] = {}  # camera -> the innovation its levelling was taken out at
+    disputed: dict[str, float] = {}
     quick = config.model_copy(update={"robust": "none", "max_iterations": 15})
-    while config.consistency_test and len(active) > 1:
+    n_levelled = None
+    while config.consistency_test:
         kept = [edges[k] for k in active]
         base = _solve(initial, reference, kept, quick, priors, start)
         problem = _Problem(initial, reference, kept, quick, priors)
-        for m, score in zip(problem.used_index, problem.leave_one_out(base.poses)):
-            scores[active[m]] = score
-        flagged = sorted((k for k in active if scores[k] > 1.0), key=lambda k: -scores[k])
-        if not flagged:
-            break
-        # The linearisation ranks the edges; the worst and its near-ties (real rooms
-        # have them) are decided by solving the graph again without each of them,
-        # all flagged edges when none of those is inconsistent after all.
-        near = [k for k in flagged if scores[k] >= NEAR_TIE * scores[flagged[0]]]
-        for group in (near, flagged[len(near) :]):
-            for k in group:
-                others = [edges[m] for m in active if m != k]
-                scores[k] = innovation_without(edges[k], others, initial, reference, quick, priors, base.poses)
-            if any(scores[k] > 1.0 for k in group):
-                break
-        worst = max(flagged, key=lambda k: scores[k])
-        if not scores[worst] > 1.0:
+        n_levelled = len(problem.levelled()) if n_levelled is None else n_levelled
+        camera, camera_score = None, 0.0
+        if not disputed:
+            ranked = problem.levelling_out(base.poses)
+            camera = max(ranked, key=ranked.get, default=None)
+            if camera is not None and ranked[camera] > 1.0:
+                camera_score = levelling_without(camera, kept, initial, reference, quick, priors, base.poses)
+        worst = None
+        if len(active) > 1:
+            worst = _worst_edge(edges, active, scores, problem, base, lambda k: innovation_without(
+                edges[k], [edges[m] for m in active if m != k], initial, reference, quick, priors, base.poses))
+        if camera_score > 1.0 and (worst is None or camera_score > scores[worst]):
+            if 2 * (len(unlevelled) + 1) >= n_levelled:
+                disputed[camera] = camera_score  # too few levellings would be left to tell which is wrong
+                continue
+            unlevelled[camera] = camera_score
+            priors = replace(priors, levelling_scale={**priors.levelling_scale, camera: 0.0})
+            if camera == reference:  # levelled by its edges too: only its yaw and horizontal position are held
+                config, quick = (c.model_copy(update={"reference": "gauge"}) for c in (config, quick))
+            continue
+        if worst is None:
             break
         active.remove(worst)
         rejected.append(worst)
@@ -644,4 +732,5 @@ def solve(
         weights[k], chis[k] = w, c
     result.edge_weights, result.edge_chi2 = weights, chis
     result.rejected, result.innovation = rejected, scores
+    result.unlevelled, result.disputed = unlevelled, disputed
     return result

@@ -180,8 +180,9 @@ class IcpStage:
             # edges are the ones reported (a corridor's cam1-cam2 at fitness 0.106 on one grid, 0.133 on the other,
             # against a limit of 0.12, moved cam1 by 5.5 mm while the report called the edge rejected).
             used = _used_edges(result, accepted)
-            agreeing = [r for r, _, acc in samples if _used_edges(r, acc) == used]
+            agreeing = [r for r, _, acc in samples if _used_edges(r, acc) == used and set(r.unlevelled) == set(result.unlevelled)]
             differ = sorted({e for r, _, acc in samples for e in _used_edges(r, acc) ^ used})
+            differ += sorted({n for r, _, _ in samples for n in set(r.unlevelled) ^ set(result.unlevelled)})
             result, sampled = _mean_result(agreeing) if len(agreeing) > 1 else (result, {})
             if last is not None and self._unsettled(ctx, last[0], result, round_):
                 result, outcomes, accepted, skipped = last
@@ -211,13 +212,14 @@ class IcpStage:
                 o.pair.target,
             )
         if grids[2]:
-            pairs_text = ", ".join(f"{a} ↔ {b}" for a, b in grids[2])
+            pairs_text = ", ".join(f"{d[0]} ↔ {d[1]}" if isinstance(d, tuple) else f"camera '{d}''s levelling" for d in grids[2])
             kept = ("the first grid's poses are kept" if grids[0] == 1 else
                     f"the poses are the mean of the {grids[0]} of {grids[1]} grids that used the same edges as the first")
             ctx.warn(STAGE, f"the voxel grids of the last round disagree on which edges hold ({pairs_text}: accepted on some "
                      f"grids, rejected on others, a borderline edge); {kept}, whose edges are reported",
-                     *sorted({n for e in grids[2] for n in e}))
-        self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0})
+                     *sorted({n for d in grids[2] for n in (d if isinstance(d, tuple) else (d,))}))
+        self._warn_levelling(ctx, report, result, ground)
+        self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0 and n not in result.unlevelled})
         for name, (turn, shift) in spread.items():
             if report.cameras.get(name, {}).get("status") == "refined":
                 # How far the farthest grid's pose lay from the mean: what the voxel sampling alone moves it by.
@@ -245,6 +247,33 @@ class IcpStage:
         return report
 
     # --- pipeline steps -----------------------------------------------------------------
+
+    @staticmethod
+    def _warn_levelling(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, ground: dict[str, np.ndarray]) -> None:
+        """Name each camera whose levelling the pose graph's consistency test took out, with how far its edges
+        re-levelled it; and one it found inconsistent but could not judge."""
+        why = ("the floor it was levelled on may not be level with theirs (a ramp, a rug, a step?), or its depth is biased")
+        for name, score in result.unlevelled.items():
+            tilt, _ = posegraph.tilt_residual(result.poses[name], ground[name])
+            tilt_deg, height_mm = float(np.degrees(np.linalg.norm(tilt))), 1000.0 * float(result.poses[name][1, 3] - ground[name][1, 3])
+            report.cameras.setdefault(name, {})["levelling_rejected"] = {
+                "innovation": round(score, 2), "tilt_deg": round(tilt_deg, 4), "height_mm": round(height_mm, 2)}
+            held = " (the reference: its yaw and horizontal position are held)" if name == ctx.rig.reference else ""
+            ctx.warn(
+                STAGE,
+                f"camera '{name}': its levelling disagrees with its edges to the other cameras ({score:.1f}× the 99.9 % "
+                f"bound of its pitch/roll/height prior): {why}. It is levelled by its edges instead{held}, "
+                f"{tilt_deg:.2f}° and {height_mm:+.1f} mm from the ground stage's levelling",
+                name,
+            )
+        for name, score in result.disputed.items():
+            ctx.warn(
+                STAGE,
+                f"camera '{name}': its levelling disagrees with its edges to the other cameras ({score:.1f}× the 99.9 % "
+                f"bound of its pitch/roll/height prior): {why}; too few cameras are levelled to tell whose levelling is "
+                "wrong, so every levelling was kept and the edges between them are strained",
+                name,
+            )
 
     @staticmethod
     def _unsettled(ctx: StageContext, previous: posegraph.GraphResult, result: posegraph.GraphResult, round_: int) -> bool:
