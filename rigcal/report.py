@@ -219,7 +219,14 @@ def _what_became_of(result, name: str) -> str:
     a camera the icp stage then cannot tie to the others)."""
     rotation_deg, translation_mm = result.correction(name)
     flags = ", ".join(result.flags.get(name, []))
-    moved = "left unchanged" if rotation_deg == 0 and translation_mm == 0 else f"moved by {rotation_deg:.2f}° / {translation_mm:.1f} mm"
+    ref = result.rig.reference
+    relative = poses.motion(*(poses.invert(r.world_from_camera[ref]) @ r.world_from_camera[name] for r in (result.initial_rig, result.rig)))
+    if rotation_deg == 0 and translation_mm == 0:
+        moved = "left unchanged"
+    elif relative[0] < 1e-6 and relative[1] < 1e-3:  # carried along with the reference's levelling
+        moved = "kept at its initial pose relative to the reference"
+    else:
+        moved = f"moved by {rotation_deg:.2f}° / {translation_mm:.1f} mm"
     return f"{name} ({flags + ', ' if flags else ''}{moved})"
 
 

@@ -235,6 +235,8 @@ def test_a_camera_that_sees_only_the_table_is_flagged(big_table):
 
 
 def test_cameras_without_a_floor_are_reported_and_left_alone():
+    """... where the initial calibration puts them relative to the reference: left in the marker world beside the
+    levelled reference, a camera with no floor came out 0.41° / 51 mm from its initial pose relative to the rig."""
     s = scene("furnished")
     observations = dict(s.observations)
     observations["cam1"] = DepthObservation(wall_only_depth(s, "cam1"), None)
@@ -244,7 +246,9 @@ def test_cameras_without_a_floor_are_reported_and_left_alone():
     for name in ("cam1", "cam2"):
         assert "no_floor" in ctx.flags[name]
         assert report.cameras[name]["status"] == "no_floor"
-        np.testing.assert_array_equal(ctx.rig.world_from_camera[name], s.initial.world_from_camera[name])
+        relative = [poses.invert(r.world_from_camera["cam0"]) @ r.world_from_camera[name] for r in (s.initial, ctx.rig)]
+        np.testing.assert_allclose(relative[1], relative[0], atol=1e-12)
+        assert not np.allclose(ctx.rig.world_from_camera[name], s.initial.world_from_camera[name])  # carried along
         warning = next(w for w in ctx.warnings if name in w.cameras)
         assert warning.stage == "ground" and f"'{name}'" in warning.message and "floor" in warning.message
         assert name not in ctx.cache["floor"]

@@ -56,7 +56,9 @@ def test_report_says_what_to_check(report):
     path, result = report
     html = path.read_text()
     assert "cam3" in html and "could not be calibrated" in html
-    assert "cam3 (no_floor, left unchanged)" in html  # what became of it, not a blanket "left unchanged"
+    # What became of it, not a blanket "left unchanged": it moved with the levelled reference (in the marker world
+    # beside it, it was 0.41° / 51 mm from its initial pose relative to the rig, "left unchanged").
+    assert "cam3 (no_floor, kept at its initial pose relative to the reference)" in html
     assert "Every camera was calibrated" not in html
     assert "sees no usable floor" in html  # the warning in plain words
     for name in result.rig.names:

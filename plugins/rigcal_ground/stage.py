@@ -60,6 +60,8 @@ class GroundStage:
             )
 
         ctx.progress("ground: levelling cameras")
+        ref = ctx.rig.reference
+        ref_before = (ctx.rig.world_from_camera[ref], None if ctx.initial is None else ctx.initial.world_from_camera[ref])
         floors: dict[str, Plane] = {}
         for name, floor in choice.floors.items():
             levelled, correction = level(ctx.rig.world_from_camera[name], floor.fit.plane)
@@ -75,6 +77,8 @@ class GroundStage:
                 "normals": normals[name],
             }
         ctx.cache[FLOOR_CACHE_KEY] = floors
+        if ref in floors:
+            _carry_with_the_reference(ctx, report.failed, ref_before)
 
         report.summary = _summary(report, choice)
         report.seconds = time.perf_counter() - started
@@ -106,7 +110,7 @@ class GroundStage:
             _leave_unchanged(
                 ctx, report, name, "no_floor",
                 f"camera '{name}' sees no usable floor ({_no_floor_reason(ctx, name, config)}); "
-                "it was left as it was and is not levelled",
+                "it is not levelled and keeps its initial pose relative to the reference",
                 candidates=0,
                 normals=normals[name],
             )
@@ -114,11 +118,26 @@ class GroundStage:
             _leave_unchanged(
                 ctx, report, name, "floor_inconsistent",
                 f"camera '{name}' sees a horizontal surface {offset * 100:+.0f} cm from the floor the other "
-                "cameras agree on (a table top or a step?) and no floor; it was left as it was",
+                "cameras agree on (a table top or a step?) and no floor; it is not levelled and keeps its initial pose "
+                "relative to the reference",
                 offset_from_consensus_m=round(offset, 4),
                 candidates=len(candidates[name]),
                 normals=normals[name],
             )
+
+
+def _carry_with_the_reference(ctx: StageContext, names: list[str], ref_before: tuple[np.ndarray, np.ndarray | None]) -> None:
+    """Move the cameras the stage could not level as the reference's levelling moved the reference, so that each
+    keeps its initial pose relative to the reference: left in the marker world beside a levelled reference, a camera
+    with no floor came out 0.41° / 51 mm from its initial pose relative to the rig, 'left unchanged'."""
+    ref = ctx.rig.reference
+    carry = ctx.rig.world_from_camera[ref] @ poses.invert(ref_before[0])
+    for name in names:
+        ctx.set_pose(name, carry @ ctx.rig.world_from_camera[name])
+    if ref_before[1] is not None:
+        carry_initial = ctx.initial.world_from_camera[ref] @ poses.invert(ref_before[1])
+        for name in names:
+            ctx.correct_initial(name, lambda pose: carry_initial @ pose)
 
 
 def _leave_unchanged(ctx: StageContext, report: StageReport, name: str, status: str, why: str, **figures) -> None:
