@@ -90,6 +90,9 @@ def accuracy_cases(quick: bool) -> list[Case]:
             *(Case(f"{label}, realistic, GICP, seed {seed}", scene=scene, method="gicp", seed=seed)
               for scene, label in (("furnished", "furnished"), ("bare", "bare room"), ("corridor", "corridor")) for seed in GICP_SEEDS[1:]),
             Case("noise-free, 3°/10 cm", scene="noise-free", noise="none", init_rotation=3.0, init_translation=0.10),
+            # ... on more draws: from 3°/10 cm the noise-free error depends on the draw (0.002-0.009°)
+            *(Case(f"noise-free, 3°/10 cm, seed {seed}", scene="noise-free", noise="none", init_rotation=3.0,
+                   init_translation=0.10, seed=seed) for seed in (2, 3)),
             # The user tells rigcal how good the initial calibration is (the default is ArUco's worst case, 3°/10 cm).
             Case("furnished, realistic, 1°/2.5 cm, accuracy stated", from_truth=True, stated=True),
             Case("bare room, realistic, 1°/2.5 cm, accuracy stated", scene="bare", from_truth=True, stated=True),

@@ -1,7 +1,7 @@
 """The ground stage, judged against the truth of synthetic rooms.
 
 Targets (issue): gravity within 0.05° and height within 3 mm with realistic
-noise, 0.005° / 0.5 mm noise-free; yaw and XZ untouched. The synthetic ZED
+noise, 0.005° / 0.5 mm noise-free; no turn about the vertical, XZ untouched. The synthetic ZED
 noise has a static, smooth disparity bias that pooling cannot remove and that
 tilts every plane a camera sees, the floor included: no floor fit can undo it
 (it is a plane again). So the realistic-noise tests are split in two: with the
@@ -176,14 +176,14 @@ def test_strong_noise_still_levels():
         assert err.height_mm < best_height + 3.0, (name, err, best_height)
 
 
-def test_yaw_and_horizontal_position_are_untouched():
+def test_no_turn_about_the_vertical_and_horizontal_position_untouched():
     s = scene("furnished")
     ctx, _ = run(s.initial, s.observations)
     for name in s.initial.names:
         before, after = s.initial.world_from_camera[name], ctx.rig.world_from_camera[name]
         assert poses.is_rigid(after, 1e-12)
         np.testing.assert_allclose(after[[0, 2], 3], before[[0, 2], 3], rtol=0, atol=1e-12)
-        assert abs(poses.yaw_deg(after[:3, :3]) - poses.yaw_deg(before[:3, :3])) < 1e-9
+        assert abs(poses.so3_log(after[:3, :3] @ before[:3, :3].T)[1]) < 1e-12  # no turn about the vertical
         assert not np.allclose(after, before)  # pitch, roll and height did change
 
 
@@ -390,23 +390,24 @@ def test_real_rgbd_frames_find_the_carpet_floor():
 # --- the parts on their own ---------------------------------------------------------------------
 
 
-def test_levelling_keeps_heading_where_the_minimal_rotation_would_not():
-    # A camera pitched 40° down and rolled 1°, slightly off: levelled with the true floor it becomes the truth
-    # up to its heading and XZ, which stay as they were.
-    mount = synth_cameras.Mount(np.array([1.0, 2.2, -0.5]), np.array([0.6, 0.0, 0.8]), 40.0, 1.0)
-    true_pose = mount.world_from_camera()
-    wrong = true_pose @ poses.make_pose(poses.so3_exp(np.radians([0.8, 0.5, -1.2])), [0.01, -0.02, 0.015])
-    floor_in_camera = Plane(poses.up_in_camera(true_pose), float(true_pose[1, 3]))
-    levelled, correction = level(wrong, floor_in_camera)
-    np.testing.assert_allclose(poses.up_in_camera(levelled), floor_in_camera.normal, atol=1e-12)
-    assert levelled[1, 3] == pytest.approx(2.2, abs=1e-12)
-    np.testing.assert_allclose(levelled[[0, 2], 3], wrong[[0, 2], 3], atol=1e-12)
-    assert poses.yaw_deg(levelled[:3, :3]) == pytest.approx(poses.yaw_deg(wrong[:3, :3]), abs=1e-9)
-    minimal = rotation_taking(wrong[:3, :3] @ floor_in_camera.normal, poses.UP) @ wrong[:3, :3]
-    assert abs(poses.yaw_deg(minimal) - poses.yaw_deg(wrong[:3, :3])) > 0.1  # why the heading is restored
-    assert correction.tilt_deg == pytest.approx(poses.tilt_deg(wrong, true_pose), abs=1e-9)
-    yaw, pitch, roll = yaw_pitch_roll_deg(true_pose[:3, :3])
-    assert (pitch, roll) == (pytest.approx(40.0), pytest.approx(1.0))
+def test_levelling_is_the_minimal_rotation_and_does_not_turn_about_the_vertical():
+    # A camera pitched 40° down and rolled 1°, slightly off: levelled with the true floor it has the truth's up
+    # vector, its XZ, and it turned about a horizontal axis only, by the tilt. Restoring its optical axis's heading
+    # instead turned it about the vertical too: by 2.7× the tilt at 70° pitch.
+    for pitch in (40.0, 70.0):
+        mount = synth_cameras.Mount(np.array([1.0, 2.2, -0.5]), np.array([0.6, 0.0, 0.8]), pitch, 1.0)
+        true_pose = mount.world_from_camera()
+        wrong = true_pose @ poses.make_pose(poses.so3_exp(np.radians([0.8, 0.5, -1.2])), [0.01, -0.02, 0.015])
+        floor_in_camera = Plane(poses.up_in_camera(true_pose), float(true_pose[1, 3]))
+        levelled, correction = level(wrong, floor_in_camera)
+        np.testing.assert_allclose(poses.up_in_camera(levelled), floor_in_camera.normal, atol=1e-12)
+        assert levelled[1, 3] == pytest.approx(2.2, abs=1e-12)
+        np.testing.assert_allclose(levelled[[0, 2], 3], wrong[[0, 2], 3], atol=1e-12)
+        turn = poses.so3_log(levelled[:3, :3] @ wrong[:3, :3].T)  # world axes
+        assert abs(turn[1]) < 1e-12 and np.degrees(np.linalg.norm(turn)) == pytest.approx(correction.tilt_deg, abs=1e-9)
+        assert correction.tilt_deg == pytest.approx(poses.tilt_deg(wrong, true_pose), abs=1e-9)
+        yaw, pitch_, roll = yaw_pitch_roll_deg(true_pose[:3, :3])
+        assert (pitch_, roll) == (pytest.approx(pitch), pytest.approx(1.0))
 
 
 def test_weighted_refit_is_exact_on_a_plane_with_clutter_standing_on_it():

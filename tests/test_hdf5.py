@@ -178,7 +178,8 @@ def test_a_camera_with_no_valid_depth_is_a_warning_not_the_end(tmp_path):
     assert dataset.warnings == ["camera 'cam2': pooled_depth has no valid depth (all zero, negative, NaN or infinite); it cannot be "
                                 "calibrated and is left as it was"]
     result = rigcal.refine(dataset)
-    np.testing.assert_array_equal(result.rig.world_from_camera["cam2"], dataset.rig.world_from_camera["cam2"])
+    relative = [np.linalg.inv(r.world_from_camera["cam0"]) @ r.world_from_camera["cam2"] for r in (dataset.rig, result.rig)]
+    np.testing.assert_allclose(relative[1], relative[0], atol=1e-12)  # where the file has it, relative to the reference
     assert "no_floor" in result.flags["cam2"] and any("cam2" in r.failed for r in result.reports)
     assert result.correction("cam1")[0] > 0  # the others were calibrated
     # calibration.json's warning says which camera it is about (its "cameras" list was empty).

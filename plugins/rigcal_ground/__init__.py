@@ -1,4 +1,4 @@
-"""The ``ground`` stage: level every camera on the floor (pitch, roll, height; yaw and XZ untouched).
+"""The ``ground`` stage: level every camera on the floor (pitch, roll, height; no turn about the vertical, XZ untouched).
 
 Registered as ``ground = "rigcal_ground:GroundStage"`` in the ``rigcal.stages``
 entry-point group. For later stages it leaves in ``ctx.cache``:

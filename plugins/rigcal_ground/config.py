@@ -90,7 +90,7 @@ class FloorChoiceConfig(_Strict):
 
 
 class GroundConfig(_Strict):
-    """Ground stage: level every camera on the floor (pitch, roll, height); yaw and XZ untouched."""
+    """Ground stage: level every camera on the floor (pitch, roll, height); no turn about the vertical, XZ untouched."""
 
     unproject: UnprojectConfig = Field(
         default_factory=lambda: UnprojectConfig(stride=GROUND_STRIDE),

@@ -1,10 +1,13 @@
 """Correct a camera's pitch, roll and height so that its floor is y = 0 with +Y up.
 
 The camera turns about its own centre by the minimal rotation taking its
-observed floor normal to +Y. For a camera that looks down at the floor that
-rotation also swings its heading a little (by about the tilt times the tangent
-of its pitch), so a rotation about world +Y restores the heading: the result
-is the one orientation with the measured up vector and the old heading. The
+observed floor normal to +Y: about a horizontal axis, so it does not turn
+about the vertical at all (yaw is the ICP stage's). The heading of its optical
+axis does swing a little (by about the tilt times the tangent of its pitch),
+which an earlier version undid by a turn about +Y: that turn is an error of
+its own, 2.7× the tilt for a camera pitched 70° down (a 5.7° floor patch
+turned one by 16.5°), and it left the rooms' cameras 0.95° off the truth on
+average where the minimal rotation leaves them 0.62° (furnished, seed 1). The
 camera centre keeps its X and Z and is lifted to its distance from the floor.
 
 Pitch and roll are the YXZ Euler angles of ``world_from_camera`` relative to
@@ -60,10 +63,6 @@ def level(world_from_camera: np.ndarray, floor: Plane) -> tuple[np.ndarray, Corr
     """The levelled ``world_from_camera`` for a floor seen as ``floor`` (camera frame)."""
     rotation, centre = world_from_camera[:3, :3], world_from_camera[:3, 3]
     tilted = rotation_taking(rotation @ floor.normal, poses.UP) @ rotation
-    forward_old, forward_new = rotation[:, 2], tilted[:, 2]
-    if np.hypot(forward_old[0], forward_old[2]) > 1e-3 and np.hypot(forward_new[0], forward_new[2]) > 1e-3:
-        swing = np.arctan2(forward_old[0], forward_old[2]) - np.arctan2(forward_new[0], forward_new[2])
-        tilted = poses.so3_exp(poses.UP * swing) @ tilted  # restore the heading (yaw is the ICP stage's)
     levelled = poses.make_pose(poses.nearest_rotation(tilted), [centre[0], floor.offset, centre[2]])
     _, pitch_old, roll_old = yaw_pitch_roll_deg(rotation)
     _, pitch_new, roll_new = yaw_pitch_roll_deg(levelled[:3, :3])

@@ -1,7 +1,7 @@
 """The ground stage: level every camera on the floor it sees.
 
 unproject → RANSAC planes per camera → weighted refit → floor candidates →
-consensus floor → correct pitch, roll and height (yaw and XZ untouched).
+consensus floor → correct pitch, roll and height (no turn about the vertical, XZ untouched).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ class GroundStage:
 
     name: ClassVar[str] = "ground"
     requires: ClassVar[tuple[str, ...]] = ()
-    summary: ClassVar[str] = "level every camera on the floor: pitch, roll and height (yaw and XZ untouched)"
+    summary: ClassVar[str] = "level every camera on the floor: pitch, roll and height (no turn about the vertical, XZ untouched)"
     Config: ClassVar[type[GroundConfig]] = GroundConfig
 
     def run(self, ctx: StageContext, config: GroundConfig | None = None) -> StageReport:

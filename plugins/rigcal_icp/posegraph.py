@@ -679,8 +679,8 @@ def solve(
     camera levelled on a surface that is not level with the others' floor (a ramp,
     a rug) is levelled by its edges instead of pulling them; the reference too,
     whose yaw and horizontal position are then all it holds (as 'gauge'). A
-    levelling is taken out only while more than half of the rig's levellings stay:
-    one that could not be (two cameras: which is wrong?) is reported
+    levelling is taken out only while half of the rig's levellings stay, and two at
+    least: one that could not be (two cameras: which is wrong?) is reported
     (``GraphResult.disputed``) and kept. Then one robust (IRLS) solve.
     ``priors`` (:class:`Priors`) scale the pitch/roll prior per camera and
     give the initial calibration's accuracy. The priors refer to ``initial``; the iterations start from ``start`` (default
@@ -711,7 +711,7 @@ def solve(
             worst = _worst_edge(edges, active, scores, problem, base, lambda k: innovation_without(
                 edges[k], [edges[m] for m in active if m != k], initial, reference, quick, priors, base.poses))
         if camera_score > 1.0 and (worst is None or camera_score > scores[worst]):
-            if 2 * (len(unlevelled) + 1) >= n_levelled:
+            if n_levelled - len(unlevelled) - 1 < max(2.0, n_levelled / 2):
                 disputed[camera] = camera_score  # too few levellings would be left to tell which is wrong
                 continue
             unlevelled[camera] = camera_score
