@@ -318,7 +318,8 @@ def time_windows(duration_s: float, window_s: float | None, count: int) -> list[
     """Consecutive windows covering the recording: ``count`` of them, or as few as are at most ``window_s`` long
     (to 0.01 %: a 0.48 s span asked for in 0.3 s windows was one window, and a knock in it went unnamed)."""
     if window_s:
-        count = max(1, math.ceil(duration_s / window_s * (1.0 - 1e-4)))
+        count = math.ceil(duration_s / window_s * (1.0 - 1e-4))
+    count = max(1, count)
     step = duration_s / count
     return [(i * step, duration_s if i == count - 1 else (i + 1) * step) for i in range(count)]
 

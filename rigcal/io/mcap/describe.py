@@ -26,7 +26,7 @@ class DepthSpan(NamedTuple):
 
     start_s: float  # the first depth frame
     end_s: float  # the last, or the end of a damaged chunk after it (frames may have been lost there)
-    frames: int  # the fewest depth frames of any depth topic
+    frames: int  # the fewest depth frames of a depth topic (of those with any that can be decoded; at least 1)
 
 
 def recording_depth_span(path: str | Path) -> DepthSpan | None:
@@ -38,8 +38,8 @@ def recording_depth_span(path: str | Path) -> DepthSpan | None:
         if not depth or box.start_ns is None:
             return None
         end = max([t.last_log for t in depth] + [e for _, e in box.bad_spans])
-        return DepthSpan((min(t.first_log for t in depth) - box.start_ns) / 1e9, (end - box.start_ns) / 1e9,
-                         min(t.count - t.bad_messages for t in depth))
+        usable = [t.count - t.bad_messages for t in depth if t.count > t.bad_messages]
+        return DepthSpan((min(t.first_log for t in depth) - box.start_ns) / 1e9, (end - box.start_ns) / 1e9, min(usable, default=1))
 
 
 def describe_mcap(path: str | Path, *, world_frame: str = "map", read_all: bool = False) -> dict:
