@@ -386,10 +386,13 @@ def _validate_replay(input, cal, output, stage, windows, window_s, world_frame, 
     _say_not_checked_along(replay.blind, " in the last window")
     if replay.holds:
         return
+    # As many decimals as the windows are short: windows of 57 ms said "between about 0.3 and 0.3 s".
+    shortest = min((w["end_s"] - w["start_s"] for w in replay.windows), default=1.0)
+    digits = 1 if shortest >= 0.5 else 2 if shortest >= 0.05 else 3
     for name, m in replay.moved.items():
         after, by = m["between_s"]
-        when = (f"was off from the first window that checked it (by about {by:.1f} s)" if after is None
-                else f"moved between about {after:.1f} and {by:.1f} s")
+        when = (f"was off from the first window that checked it (by about {by:.{digits}f} s)" if after is None
+                else f"moved between about {after:.{digits}f} and {by:.{digits}f} s")
         out.print(f"[red]camera '{_e(name)}' {when}: {_e(', '.join(m['why']))}[/red]")
     for name in replay.unchecked:
         if name in replay.not_checked_after:

@@ -257,6 +257,23 @@ def test_cameras_without_a_floor_are_reported_and_left_alone():
         assert errors[name].gravity_deg < 0.12 and errors[name].height_mm < 5.0
 
 
+def test_a_camera_without_a_floor_keeps_its_initial_pose_relative_to_the_reference_in_a_run_started_elsewhere():
+    """Started from an earlier refinement (here the truth) with --stage ground: a camera with no floor was left at
+    that start, 0.83° / 127 mm from where the initial calibration puts it relative to the reference, while its
+    warning said it kept its initial pose there (the ICP stage puts such a camera back; now so does this one)."""
+    import rigcal
+    from rigcal.io.calibration import Calibration
+
+    s = scene("furnished")
+    observations = dict(s.observations)
+    observations["cam2"] = DepthObservation(np.full_like(s.observations["cam2"].depth, np.nan), None)
+    result = rigcal.refine(Dataset(s.initial, observations, Path("synthetic.h5")), stage="ground",
+                           start_from=Calibration("cam0", dict(s.truth.world_from_camera)))
+    relative = [poses.invert(r.world_from_camera["cam0"]) @ r.world_from_camera["cam2"] for r in (s.initial, result.rig)]
+    np.testing.assert_allclose(relative[1], relative[0], atol=1e-9)
+    assert any("keeps its initial pose relative to the reference" in w.message for w in result.warnings if "cam2" in w.cameras)
+
+
 def test_no_camera_with_a_floor_is_a_calibration_error():
     s = scene("furnished")
     observations = {n: DepthObservation(wall_only_depth(s, n), None) for n in s.initial.names}

@@ -193,7 +193,9 @@ def test_graph_levels_a_camera_by_its_edges_when_its_levelling_disagrees_with_th
     assert list(solve(initial3, "c0", edges3, GraphConfig(), priors).unlevelled) == ["c2"]
     pair = [e for e in edges3 if {e.source, e.target} == {"c0", "c2"}]
     two = solve({n: initial3[n] for n in ("c0", "c2")}, "c0", pair, GraphConfig(), priors)
-    assert not two.unlevelled and list(two.disputed) == ["c2"]
+    assert not two.unlevelled and set(two.disputed) == {"c0", "c2"}  # both named (only the good c2 was, c0 bad)
+    _, _, swapped, edges2 = _levelled_graph(7, 2, {"c0": 1.0})
+    assert set(solve(swapped, "c0", edges2, GraphConfig(), priors).disputed) == {"c0", "c1"}
     # Levellings that agree with the edges are all kept.
     _, _, good, edges4 = _levelled_graph(7, 4, {})
     kept = solve(good, "c0", edges4, GraphConfig(), priors)

@@ -102,7 +102,9 @@ def test_replay_catches_a_knock_part_way_through(scene, tmp_path, capsys):
     assert doc["moved"]["cam2"]["between_s"] == pytest.approx([(w0["start_s"] + w0["end_s"]) / 2, (w1["start_s"] + w1["end_s"]) / 2], abs=1e-3)
     assert doc["moved"]["cam2"]["correction_rotation_deg"] == w1["cameras"]["cam2"]["correction_rotation_deg"]
     out = " ".join(capsys.readouterr().out.split())
-    assert f"camera 'cam2' moved between about {doc['moved']['cam2']['between_s'][0]:.1f} and" in out
+    # To as many decimals as the windows are short (0.2 s here; it said "between about 0.1 and 0.3 s").
+    between = doc["moved"]["cam2"]["between_s"]
+    assert f"camera 'cam2' moved between about {between[0]:.2f} and {between[1]:.2f} s" in out
     # By how much: the knock turned cam2 by 1° about its own centre and moved that centre by 20 mm
     # (the translation of now·first⁻¹ would add the turn's lever arm about the world origin).
     assert doc["moved"]["cam2"]["rotation_deg"] == pytest.approx(1.0, abs=0.3)

@@ -77,8 +77,8 @@ class GroundStage:
                 "normals": normals[name],
             }
         ctx.cache[FLOOR_CACHE_KEY] = floors
-        if ref in floors:
-            _carry_with_the_reference(ctx, report.failed, ref_before)
+        if ref in floors or ctx.initial is not None:
+            _keep_relative_to_the_reference(ctx, report.failed, ref_before)
 
         report.summary = _summary(report, choice)
         report.seconds = time.perf_counter() - started
@@ -126,18 +126,24 @@ class GroundStage:
             )
 
 
-def _carry_with_the_reference(ctx: StageContext, names: list[str], ref_before: tuple[np.ndarray, np.ndarray | None]) -> None:
-    """Move the cameras the stage could not level as the reference's levelling moved the reference, so that each
-    keeps its initial pose relative to the reference: left in the marker world beside a levelled reference, a camera
-    with no floor came out 0.41° / 51 mm from its initial pose relative to the rig, 'left unchanged'."""
+def _keep_relative_to_the_reference(ctx: StageContext, names: list[str], ref_before: tuple[np.ndarray, np.ndarray | None]) -> None:
+    """Put the cameras the stage could not level where their initial calibration puts them relative to the reference:
+    moved as the reference's levelling moved the reference. Left in the marker world beside a levelled reference, a
+    camera with no floor came out 0.41° / 51 mm from its initial pose relative to the rig, 'left unchanged'. In a run
+    started elsewhere (``ctx.initial``), that is relative to where the reference starts, as the ICP stage leaves
+    such a camera (a start from an earlier refinement left one at that start, 0.83° / 127 mm from it)."""
     ref = ctx.rig.reference
-    carry = ctx.rig.world_from_camera[ref] @ poses.invert(ref_before[0])
-    for name in names:
-        ctx.set_pose(name, carry @ ctx.rig.world_from_camera[name])
-    if ref_before[1] is not None:
-        carry_initial = ctx.initial.world_from_camera[ref] @ poses.invert(ref_before[1])
+    if ctx.initial is None:
+        carry = ctx.rig.world_from_camera[ref] @ poses.invert(ref_before[0])
         for name in names:
-            ctx.correct_initial(name, lambda pose: carry_initial @ pose)
+            ctx.set_pose(name, carry @ ctx.rig.world_from_camera[name])
+        return
+    carry_initial = ctx.initial.world_from_camera[ref] @ poses.invert(ref_before[1])
+    for name in names:
+        ctx.correct_initial(name, lambda pose: carry_initial @ pose)
+    initial = ctx.initial.world_from_camera
+    for name in names:
+        ctx.set_pose(name, ctx.rig.world_from_camera[ref] @ poses.invert(initial[ref]) @ initial[name])
 
 
 def _leave_unchanged(ctx: StageContext, report: StageReport, name: str, status: str, why: str, **figures) -> None:

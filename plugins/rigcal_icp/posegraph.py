@@ -129,7 +129,7 @@ class GraphResult:
     innovation: list[float] = field(default_factory=list)  # per edge: χ² against the rest of the graph / its 99.9 % quantile
     tied: dict = field(default_factory=dict, repr=False)  # per solved node: ``covariance`` without the initial calibration's prior
     # Cameras whose levelling the consistency test took out (levelled by their edges instead), with its innovation
-    # (χ² over the 99.9 % quantile); and one inconsistent that too few others were left to judge (kept).
+    # (χ² over the 99.9 % quantile); and those inconsistent that too few others were left to judge (kept).
     unlevelled: dict[str, float] = field(default_factory=dict)
     disputed: dict[str, float] = field(default_factory=dict)
 
@@ -712,7 +712,9 @@ def solve(
                 edges[k], [edges[m] for m in active if m != k], initial, reference, quick, priors, base.poses))
         if camera_score > 1.0 and (worst is None or camera_score > scores[worst]):
             if n_levelled - len(unlevelled) - 1 < max(2.0, n_levelled / 2):
-                disputed[camera] = camera_score  # too few levellings would be left to tell which is wrong
+                # Too few levellings would be left to tell which is wrong: every one the rest disagrees with is named
+                # (of two cameras, the worst score went to the good one as often as to the bad).
+                disputed.update({n: v for n, v in ranked.items() if v > 1.0})
                 continue
             unlevelled[camera] = camera_score
             priors = replace(priors, levelling_scale={**priors.levelling_scale, camera: 0.0})

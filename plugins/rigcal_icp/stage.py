@@ -251,7 +251,7 @@ class IcpStage:
     @staticmethod
     def _warn_levelling(ctx: StageContext, report: StageReport, result: posegraph.GraphResult, ground: dict[str, np.ndarray]) -> None:
         """Name each camera whose levelling the pose graph's consistency test took out, with how far its edges
-        re-levelled it; and one it found inconsistent but could not judge."""
+        re-levelled it; and those it found inconsistent but could not judge."""
         why = ("the floor it was levelled on may not be level with theirs (a ramp, a rug, a step?), or its depth is biased")
         for name, score in result.unlevelled.items():
             tilt, _ = posegraph.tilt_residual(result.poses[name], ground[name])
@@ -266,13 +266,16 @@ class IcpStage:
                 f"{tilt_deg:.2f}° and {height_mm:+.1f} mm from the ground stage's levelling",
                 name,
             )
-        for name, score in result.disputed.items():
+        if result.disputed:
+            names = sorted(result.disputed, key=ctx.rig.names.index)
+            scores = ", ".join(f"'{n}' {result.disputed[n]:.1f}×" for n in names)
             ctx.warn(
                 STAGE,
-                f"camera '{name}': its levelling disagrees with its edges to the other cameras ({score:.1f}× the 99.9 % "
-                f"bound of its pitch/roll/height prior): {why}; too few cameras are levelled to tell whose levelling is "
+                f"the levellings of {' and '.join(repr(n) for n in names)} disagree with their edges ({scores} the 99.9 % "
+                f"bound of the pitch/roll/height prior): the floor one of them was levelled on may not be level with the "
+                "others' (a ramp, a rug, a step?), or its depth is biased; too few cameras are levelled to tell which is "
                 "wrong, so every levelling was kept and the edges between them are strained",
-                name,
+                *names,
             )
 
     @staticmethod
