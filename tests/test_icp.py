@@ -687,6 +687,31 @@ def _box_room(step=0.04):
     return pts, nrm, camera
 
 
+def test_a_pair_accepted_before_is_rejected_for_its_overlap_only_well_below_the_limits(noise_free_small, monkeypatch):
+    """A corridor's cam1-cam2 had fitness 0.172 in round 1, then 0.148 and 0.198 on the last round's two voxel grids:
+    rejected on the first at the limit 0.15, it left cam2-cam5 untied along the corridor, 119 mm off (13 mm before
+    the levelling changed which voxels the points fell into). A later round judges a pair the round before accepted
+    against 0.85 of the overlap limits."""
+    import rigcal_icp.stage as stage_module
+    from rigcal_icp.edge import KEPT_OVERLAP, judge
+
+    fine = SimpleNamespace(matches=SimpleNamespace(inlier=np.ones(400, dtype=bool), fitness=0.148))
+    seen = SimpleNamespace(rank=6)
+    args = (fine, seen, np.eye(4), np.zeros(3), np.ones(3), IcpConfig())
+    assert judge(*args).text == "too little overlap: fitness 0.148 (need 0.150)" and judge(*args, KEPT_OVERLAP) is None
+    fine.matches.fitness = 0.12
+    assert judge(*args, KEPT_OVERLAP).text == "too little overlap: fitness 0.120 (need 0.128)"
+    fine.matches.fitness, fine.matches.inlier = 0.3, np.ones(130, dtype=bool)
+    assert judge(*args).kind == "overlap" and judge(*args, KEPT_OVERLAP) is None
+    # The stage tells a later round which pairs the round before accepted.
+    scene, levelled = noise_free_small
+    real, told = stage_module.register_pair, []
+    monkeypatch.setattr(stage_module, "register_pair", lambda *a, **kw: told.append(kw.get("accepted_before")) or real(*a, **kw))
+    IcpStage().run(levelled(), IcpConfig())
+    registered = told.count(None)
+    assert registered >= 4 and told[registered:] == [True] * (len(told) - registered)
+
+
 def test_later_round_judges_a_pair_only_on_what_it_sees():
     """A floor-only pair (sees rx, rz, ty) after the pose graph shifted it 0.8 m sideways (a chain's unobserved
     offset): that shift is not the pair's claim and must not get it rejected; the same shift in height must."""
@@ -717,7 +742,7 @@ def test_later_round_keeps_a_pair_rejected_for_an_implausible_motion(monkeypatch
     ctx = SimpleNamespace(progress=lambda message: None)
     pairs = [Pair("a", "b", 1.0, 100), Pair("b", "c", 1.0, 100)]
     moved_far = SimpleNamespace(implausible=True, reason="moved 8.61° (more than 9.00° …)")
-    overlap = SimpleNamespace(implausible=False, reason="too little overlap: fitness 0.149 (need 0.150)")
+    overlap = SimpleNamespace(implausible=False, accepted=False, reason="too little overlap: fitness 0.149 (need 0.150)")
     inputs = {name: None for name in "abc"}
     out = IcpStage._register(ctx, inputs, pairs, IcpConfig(), [moved_far, overlap], set(), [np.eye(4), np.eye(4)])
     assert out[0] is moved_far and len(calls) == 1  # the pair rejected for its overlap is measured again

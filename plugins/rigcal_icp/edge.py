@@ -140,6 +140,7 @@ def register_pair(
     pair: Pair,
     config: IcpConfig,
     applied: np.ndarray | None = None,
+    accepted_before: bool = False,
 ) -> PairOutcome:
     """Align ``source`` onto ``target`` and judge the result.
 
@@ -147,7 +148,9 @@ def register_pair(
     the fine stage starts from its result or where the bands are, and what the
     pair cannot see does not move. ``applied`` is the correction earlier
     rounds already made to the pair (source band relative to the target's, in
-    the bands' frame): the pair is judged on the whole of it.
+    the bands' frame): the pair is judged on the whole of it. A pair
+    ``accepted_before`` (by the round before) is rejected for its overlap only
+    below :data:`KEPT_OVERLAP` of the limits.
     """
     started = time.perf_counter()
     max_rot, max_disp = motion_bound(config, source.band.center, target.band.center)
@@ -187,14 +190,15 @@ def register_pair(
     shift = config.edges.bias_coherence * bias_shift(m.jacobians, m.weights, m.bias, obs)
     info = edge_information(m.hessian, obs, m.chi2, config.edges, shift)
     correction = project_about(fine.transformation, center, obs.projector)  # what the pair cannot see does not move
+    overlap = KEPT_OVERLAP if accepted_before else 1.0
     if applied is None:
-        rejection = judge(fine, obs, correction, source.band.center, target.band.center, config)
+        rejection = judge(fine, obs, correction, source.band.center, target.band.center, config, overlap)
     else:
         # The whole correction since the first round, as far as this pair sees it: what the pose
         # graph moved along directions the pair cannot see (a chain's unobserved offset) is not its claim.
         first_center = poses.transform_points(poses.invert(applied), source.band.center[None])[0]
         whole = project_about(correction @ applied, center, obs.projector)
-        rejection = judge(fine, obs, whole, first_center, target.band.center, config)
+        rejection = judge(fine, obs, whole, first_center, target.band.center, config, overlap)
 
     return PairOutcome(
         pair, rejection, correction, center, info, obs, coarse, fine, source.band.center, time.perf_counter() - started
@@ -240,14 +244,22 @@ def alignment_score(source: Level, target: Level, transform: np.ndarray, gate: f
     return float(np.sum(np.clip(1.0 - u * u, 0.0, None) ** 2))
 
 
-def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_center, target_center, config: IcpConfig) -> Rejection | None:
-    """Why the pair must not be trusted; None when it can be."""
+# A pair the round before accepted is measured again close to where it agreed, and its overlap figures then move
+# with the voxel sampling alone (a corridor's cam1-cam2: fitness 0.172 in round 1, 0.148 and 0.198 on the last
+# round's two grids, half a voxel apart; rejected on the first at 0.15, it left four cameras untied along the
+# corridor, 119 mm off instead of 13 mm): it is rejected for its overlap only below this share of the limits.
+KEPT_OVERLAP = 0.85
+
+
+def judge(fine: FineResult, obs: Observability, correction: np.ndarray, source_center, target_center, config: IcpConfig,
+          overlap: float = 1.0) -> Rejection | None:
+    """Why the pair must not be trusted; None when it can be. ``overlap`` scales the overlap limits."""
     m, e = fine.matches, config.edges
     inliers = int(m.inlier.sum())
-    if inliers < e.min_inliers:
-        return Rejection("overlap", f"too little overlap: {inliers} inlier matches (need {e.min_inliers})")
-    if m.fitness < e.min_fitness:
-        return Rejection("overlap", f"too little overlap: fitness {m.fitness:.3f} (need {e.min_fitness:.3f})")
+    if inliers < overlap * e.min_inliers:
+        return Rejection("overlap", f"too little overlap: {inliers} inlier matches (need {overlap * e.min_inliers:.0f})")
+    if m.fitness < overlap * e.min_fitness:
+        return Rejection("overlap", f"too little overlap: fitness {m.fitness:.3f} (need {overlap * e.min_fitness:.3f})")
     if obs.rank == 0:
         return Rejection("unconstrained", "the overlap constrains no direction")
     rot_deg, disp_m = motion_of(correction, source_center)

@@ -342,7 +342,8 @@ class IcpStage:
                 continue
             ctx.progress(f"icp: {'refining ' if previous else ''}pair {k}/{len(pairs)}: {s} ↔ {t}")
             if previous:
-                outcomes.append(register_pair(inputs[s], inputs[t], pair, config, applied=applied[k - 1]))
+                outcomes.append(register_pair(inputs[s], inputs[t], pair, config, applied=applied[k - 1],
+                                              accepted_before=previous[k - 1].accepted))
             else:
                 outcomes.append(register_pair(inputs[s], inputs[t], pair, config))
         return outcomes
