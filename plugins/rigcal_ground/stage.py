@@ -134,16 +134,14 @@ def _keep_relative_to_the_reference(ctx: StageContext, names: list[str], ref_bef
     such a camera (a start from an earlier refinement left one at that start, 0.83° / 127 mm from it)."""
     ref = ctx.rig.reference
     if ctx.initial is None:
-        carry = ctx.rig.world_from_camera[ref] @ poses.invert(ref_before[0])
+        held = {**ctx.rig.world_from_camera, ref: ref_before[0]}  # (the unlevelled cameras are where they were)
+    else:
+        carry_initial = ctx.initial.world_from_camera[ref] @ poses.invert(ref_before[1])
         for name in names:
-            ctx.set_pose(name, carry @ ctx.rig.world_from_camera[name])
-        return
-    carry_initial = ctx.initial.world_from_camera[ref] @ poses.invert(ref_before[1])
+            ctx.correct_initial(name, lambda pose: carry_initial @ pose)
+        held = ctx.initial.world_from_camera
     for name in names:
-        ctx.correct_initial(name, lambda pose: carry_initial @ pose)
-    initial = ctx.initial.world_from_camera
-    for name in names:
-        ctx.set_pose(name, ctx.rig.world_from_camera[ref] @ poses.invert(initial[ref]) @ initial[name])
+        ctx.set_pose(name, ctx.rig.world_from_camera[ref] @ poses.invert(held[ref]) @ held[name])
 
 
 def _leave_unchanged(ctx: StageContext, report: StageReport, name: str, status: str, why: str, **figures) -> None:

@@ -347,6 +347,11 @@ class _Problem:
         fixed = self.config.reference == "fixed"
         return [n for n in self.free if (n == self.reference and fixed) or self.prior_scale.get(n, 1.0) > 0]
 
+    def levelling_information(self, name: str) -> np.ndarray:
+        """The camera's levelling prior as information on [rx, rz, ty] (a 'fixed' reference's: as if it were a prior)."""
+        scale = 1.0 if name == self.reference else self.prior_scale.get(name, 1.0)
+        return np.diag([self.prior_info, self.prior_info, self.height_info]) * scale
+
     def levelling_terms(self, name: str, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The camera's levelling in the normal equations: (information per row, residual [rx, rz, ty], Jacobian 3×6)."""
         (t_info, tilt, tilt_jac), (h_info, height, height_jac) = self._priors(name, pose)[:2]
@@ -358,7 +363,6 @@ class _Problem:
         (:func:`innovation_ratio`) of the levelling, with the prior's own accuracy, against the rest's solution. The
         reference, when 'fixed', is scored as if its levelling were a prior like the others'."""
         a, g, _ = self.system(state, [1.0] * len(self.used))
-        nominal = np.array([self.prior_info, self.prior_info, self.height_info])
         out = {}
         for name in self.levelled():
             c = self.col[name]
@@ -368,8 +372,7 @@ class _Problem:
             a_rest[c : c + 6, c : c + 6] -= jac.T @ (info[:, None] * jac)
             dx = self.step(a_rest, g_rest)
             cov = np.linalg.inv(a_rest)[c : c + 6, c : c + 6]
-            scale = 1.0 if name == self.reference else self.prior_scale.get(name, 1.0)
-            out[name] = innovation_ratio(np.diag(nominal * scale), r + jac @ dx[c : c + 6], jac @ cov @ jac.T)
+            out[name] = innovation_ratio(self.levelling_information(name), r + jac @ dx[c : c + 6], jac @ cov @ jac.T)
         return out
 
     def step(self, a: np.ndarray, g: np.ndarray, lam: float = 0.0) -> np.ndarray:
@@ -635,13 +638,10 @@ def levelling_without(name: str, edges: list[Edge], initial: dict[str, np.ndarra
     if name not in rest.solved:
         return float("nan")
     _, r, jac = problem.levelling_terms(name, rest.poses[name])
-    nominal = np.array([problem.prior_info, problem.prior_info, problem.height_info])
-    scale = 1.0 if name == reference else priors.levelling_scale.get(name, 1.0)
-    return innovation_ratio(np.diag(nominal * scale), r, jac @ rest.covariance[name] @ jac.T)
+    return innovation_ratio(problem.levelling_information(name), r, jac @ rest.covariance[name] @ jac.T)
 
 
-def _worst_edge(edges: list[Edge], active: list[int], scores: list[float], problem: _Problem, base: GraphResult,
-                solve_without) -> int | None:
+def _worst_edge(active: list[int], scores: list[float], problem: _Problem, base: GraphResult, solve_without) -> int | None:
     """The most inconsistent of the ``active`` edges (scores updated in place), or None if none is."""
     for m, score in zip(problem.used_index, problem.leave_one_out(base.poses)):
         scores[active[m]] = score
@@ -708,7 +708,7 @@ def solve(
                 camera_score = levelling_without(camera, kept, initial, reference, quick, priors, base.poses)
         worst = None
         if len(active) > 1:
-            worst = _worst_edge(edges, active, scores, problem, base, lambda k: innovation_without(
+            worst = _worst_edge(active, scores, problem, base, lambda k: innovation_without(
                 edges[k], [edges[m] for m in active if m != k], initial, reference, quick, priors, base.poses))
         if camera_score > 1.0 and (worst is None or camera_score > scores[worst]):
             if n_levelled - len(unlevelled) - 1 < max(2.0, n_levelled / 2):

@@ -83,9 +83,11 @@ def grid_origins(config: IcpConfig) -> list[np.ndarray]:
     return [np.array([1.0, 0.0, 1.0]) * config.band.voxel_size * j / k for j in range(k)]
 
 
-def _used_edges(result: posegraph.GraphResult, accepted: list[PairOutcome]) -> frozenset[tuple[str, str]]:
-    """The pairs whose edges a pose graph used: accepted by their registration, kept by its consistency test."""
-    return frozenset((o.pair.source, o.pair.target) for k, o in enumerate(accepted) if k not in result.rejected)
+def _graph_used(result: posegraph.GraphResult, accepted: list[PairOutcome]) -> frozenset[tuple[str, ...]]:
+    """What a pose graph used: the pairs whose edges it kept, ``(source, target)`` (accepted by their registration,
+    kept by its consistency test), and the cameras whose levelling its consistency test took out, ``(name,)``."""
+    edges = {(o.pair.source, o.pair.target) for k, o in enumerate(accepted) if k not in result.rejected}
+    return frozenset(edges | {(name,) for name in result.unlevelled})
 
 
 def _mean_result(results: list[posegraph.GraphResult]) -> tuple[posegraph.GraphResult, dict[str, tuple[float, float]]]:
@@ -160,7 +162,7 @@ class IcpStage:
         # only, so each pair is measured close to where it ends up (its sampling and unseen directions too).
         # The last of several rounds does so on `grid_samples` voxel grids and takes each camera's mean pose.
         solved, outcomes, unmoved, last, spread = ground, [], set(), None, {}  # spread: over the last round's grids
-        grids = (1, 1, [])  # grids averaged, grids registered, the edges on which they differ
+        grids = (1, 1, [])  # grids averaged, grids registered, the edges (and levellings) on which they differ
         for round_ in range(1, config.rounds + 1):
             origins = grid_origins(config) if round_ > 1 and round_ == config.rounds else [None]
             measured_at, previous, before = solved, outcomes, (list(pairs), list(skipped))
@@ -179,10 +181,9 @@ class IcpStage:
             # Only the grids whose pose graph used the same edges as the first's are averaged: the first grid's
             # edges are the ones reported (a corridor's cam1-cam2 at fitness 0.106 on one grid, 0.133 on the other,
             # against a limit of 0.12, moved cam1 by 5.5 mm while the report called the edge rejected).
-            used = _used_edges(result, accepted)
-            agreeing = [r for r, _, acc in samples if _used_edges(r, acc) == used and set(r.unlevelled) == set(result.unlevelled)]
-            differ = sorted({e for r, _, acc in samples for e in _used_edges(r, acc) ^ used})
-            differ += sorted({n for r, _, _ in samples for n in set(r.unlevelled) ^ set(result.unlevelled)})
+            used = _graph_used(result, accepted)
+            agreeing = [r for r, _, acc in samples if _graph_used(r, acc) == used]
+            differ = sorted({d for r, _, acc in samples for d in _graph_used(r, acc) ^ used})
             result, sampled = _mean_result(agreeing) if len(agreeing) > 1 else (result, {})
             if last is not None and self._unsettled(ctx, last[0], result, round_):
                 result, outcomes, accepted, skipped = last
@@ -212,12 +213,12 @@ class IcpStage:
                 o.pair.target,
             )
         if grids[2]:
-            pairs_text = ", ".join(f"{d[0]} ↔ {d[1]}" if isinstance(d, tuple) else f"camera '{d}''s levelling" for d in grids[2])
+            pairs_text = ", ".join(" ↔ ".join(d) if len(d) == 2 else f"camera '{d[0]}''s levelling" for d in grids[2])
             kept = ("the first grid's poses are kept" if grids[0] == 1 else
                     f"the poses are the mean of the {grids[0]} of {grids[1]} grids that used the same edges as the first")
             ctx.warn(STAGE, f"the voxel grids of the last round disagree on which edges hold ({pairs_text}: accepted on some "
                      f"grids, rejected on others, a borderline edge); {kept}, whose edges are reported",
-                     *sorted({n for d in grids[2] for n in (d if isinstance(d, tuple) else (d,))}))
+                     *sorted({n for d in grids[2] for n in d}))
         self._warn_levelling(ctx, report, result, ground)
         self._apply(ctx, report, result, config, bands, levelled={n for n, scale in prior.items() if scale > 0 and n not in result.unlevelled})
         for name, (turn, shift) in spread.items():
